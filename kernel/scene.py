@@ -1,0 +1,409 @@
+"""The scene: every parameter of one hopper realization, validated once.
+
+A :class:`Scene` is a frozen dataclass in SI units (angles in degrees). Its field names are the
+names grid files use. Construction validates every value and raises :class:`SceneError`, which
+names the offending key, the value given and what is allowed, before any expensive work starts.
+
+Derived quantities (masses, spring constants, damping rates, the time step, the Hertz collision
+time) are properties, computed from the fields; nothing derived is stored.
+
+References
+----------
+L. Kondic, "Simulations of two dimensional hopper flow", Granular Matter 16, 235 (2014).
+L. Kondic, "Dynamics of spherical particles on a surface", Phys. Rev. E 60, 751 (1999).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+import numpy as np
+from scipy import special
+
+GRAVITY = 9.81
+"""Gravitational acceleration g, m/s²."""
+
+FRICTION_MODELS = ("static", "kinetic")
+INTEGRATORS = ("gear4", "verlet")
+SHAKE_DIRECTIONS = ("vertical", "horizontal")
+
+# A time step is safe when, for every kind of contact in the scene, ω Δt ≤ this and γ Δt ≤ this
+# (ω the fastest normal or tangential contact frequency, γ the strongest damping rate). Velocity
+# Verlet is unstable for an undamped spring at ω Δt = 2; half of that leaves room for damping
+# and for the Gear corrector, which is less tolerant.
+MAX_OMEGA_DT = 1.0
+
+
+class SceneError(ValueError):
+    """A scene parameter is invalid. ``key`` names the parameter."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"scene parameter '{key}': {message}")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One hopper realization's parameters (SI units, angles in degrees).
+
+    Defaults are the base case of Kondic (2014): 8,750 bidisperse disks in a 43 cm hopper with
+    60° walls and a 4.5 cm outlet, e = 0.5, μ = 0.8, static friction, Gear integration at
+    δ = τ_c/Δt = 50.
+    """
+
+    # --- geometry -------------------------------------------------------------------------
+    n_grains: int = 8750
+    """Number of grains N."""
+    hopper_width: float = 0.43
+    """Clear width W between the surfaces of the two side walls, m."""
+    outlet_width: float = 0.045
+    """Clear width D of the outlet between the surfaces of its rim particles, m."""
+    wall_angle: float = 60.0
+    """Angle θ of the inclined walls to the horizontal, degrees (0 = flat-bottomed silo)."""
+    wall_particle_diameter: float = 0.0077
+    """Diameter of the immobile particles that make the walls, m. With the spacing it sets the
+    wall roughness."""
+    wall_particle_spacing: float = 1.0
+    """Centre-to-centre distance of neighbouring wall particles, in wall-particle diameters."""
+    exit_depth: float = 0.03
+    """Grains whose centre falls this far below the outlet leave the system, m. Must exceed the
+    jam-monitor region (2 d_l)."""
+
+    # --- grains -----------------------------------------------------------------------------
+    small_diameter: float = 0.00602
+    """Diameter d_s of the small grains, m."""
+    large_diameter: float = 0.00770
+    """Diameter d_l of the large grains, m."""
+    small_fraction: float = 0.62
+    """Probability that a grain is small (number fraction)."""
+    thickness: float = 0.0032
+    """Disk thickness h, m (mass m = ρ h π d²/4)."""
+    density: float = 1000.0
+    """Grain density ρ, kg/m³."""
+
+    # --- material ---------------------------------------------------------------------------
+    youngs_modulus: float = 4.8e6
+    """Young's modulus Y, Pa. Used for the Hertz collision time that is reported."""
+    poisson_ratio: float = 0.5
+    """Poisson ratio σ."""
+    collision_time: float = 8.0e-4
+    """Collision time τ_c of the linear model for two large grains, s; sets k_n = π² m_l/(2τ_c²).
+    The Hertz estimate from Y and σ is reported as :attr:`hertz_collision_time`."""
+    restitution: float = 0.5
+    """Normal restitution e_n between grains, in (0, 1]."""
+    friction: float = 0.8
+    """Static friction coefficient μ between grains (≥ 0)."""
+    wall_restitution: float = 0.5
+    """Normal restitution e_w between a grain and a wall particle, in (0, 1]."""
+    wall_friction: float = 0.8
+    """Friction coefficient μ_w between a grain and a wall particle (≥ 0)."""
+    friction_model: str = "static"
+    """"static": Cundall–Strack spring, k_t = tangential_stiffness_ratio · k_n;
+    "kinetic": viscous friction only, k_t = 0 (no tangential history)."""
+    tangential_stiffness_ratio: float = 0.8
+    """k_t/k_n of the static friction model."""
+
+    # --- numerics ---------------------------------------------------------------------------
+    integrator: str = "gear4"
+    """"gear4": Gear predictor–corrector storing derivatives up to the 4th (5 values);
+    "verlet": velocity Verlet."""
+    steps_per_collision: float = 50.0
+    """δ = τ_c/Δt."""
+    overlap_limit: float = 0.2
+    """A run stops as unstable when an overlap exceeds this fraction of the smaller diameter."""
+    neighbour_skin: float = 0.25
+    """Verlet-list skin, in small-grain diameters."""
+
+    # --- procedure ----------------------------------------------------------------------------
+    max_time: float = 200.0
+    """Simulated time after opening at which a run stops with status "time_limit", s."""
+    settle_speed: float = 0.005
+    """The packing counts as settled once no grain moves faster than this, m/s."""
+    max_settle_time: float = 10.0
+    """Settling that has not met settle_speed after this long is an error, s."""
+    jam_detection: bool = True
+    """Monitor the region below the outlet for jams."""
+    shaking: bool = True
+    """Shake the hopper to unjam; without it the first jam ends the run ("jammed")."""
+    shake_amplitude: float = 0.0025
+    """Amplitude of the one-period sinusoidal oscillation of the walls, m."""
+    shake_period: float = 0.04
+    """Period (and duration) of one shake, s."""
+    shake_direction: str = "vertical"
+    """Direction of the shake: "vertical" or "horizontal"."""
+    max_shakes: int = 20
+    """Shakes tried on one jam before the run ends with status "unjammable"."""
+    sample_interval: float = 0.01
+    """Interval at which the number of grains in the hopper, N(t), is sampled, s."""
+    fields: bool = False
+    """Accumulate coarse-grained velocity and pressure fields."""
+    field_window: float = 0.01
+    """Time window of the coarse-graining, s."""
+    field_cell_size: float = 0.0
+    """Side of the square coarse-graining cells, m; 0 means 2 d_l."""
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # --- construction ---------------------------------------------------------------------
+    @classmethod
+    def parameter_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "Scene":
+        """Build a scene from a mapping (e.g. a grid file's [scene] table), refusing unknown
+        keys and values of the wrong type with a :class:`SceneError` naming the key."""
+        known = {f.name: f for f in fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in known:
+                close = _closest(key, known)
+                hint = f" (did you mean '{close}'?)" if close else ""
+                raise SceneError(key, f"unknown parameter{hint}; known: {', '.join(known)}")
+            kwargs[key] = _coerce(key, known[key].type, value)
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    # --- derived quantities -----------------------------------------------------------------
+    def grain_mass(self, diameter: float) -> float:
+        """Mass m = ρ h π d²/4 of a disk of the given diameter, kg."""
+        return self.density * self.thickness * math.pi * diameter**2 / 4.0
+
+    @property
+    def large_mass(self) -> float:
+        return self.grain_mass(self.large_diameter)
+
+    @property
+    def small_mass(self) -> float:
+        return self.grain_mass(self.small_diameter)
+
+    @property
+    def normal_stiffness(self) -> float:
+        """k_n = π² m_l/(2 τ_c²), N/m: τ_c is the undamped half period of two large grains."""
+        return math.pi**2 * self.large_mass / (2.0 * self.collision_time**2)
+
+    @property
+    def tangential_stiffness(self) -> float:
+        """k_t, N/m: tangential_stiffness_ratio · k_n (static model), 0 (kinetic model)."""
+        if self.friction_model == "kinetic":
+            return 0.0
+        return self.tangential_stiffness_ratio * self.normal_stiffness
+
+    @property
+    def normal_damping(self) -> float:
+        """γ_n = −2 ln(e_n)/τ_c between grains, 1/s."""
+        return -2.0 * math.log(self.restitution) / self.collision_time
+
+    @property
+    def wall_normal_damping(self) -> float:
+        """γ_n = −2 ln(e_w)/τ_c between a grain and a wall particle, 1/s."""
+        return -2.0 * math.log(self.wall_restitution) / self.collision_time
+
+    @property
+    def time_step(self) -> float:
+        """Δt = τ_c/δ, s."""
+        return self.collision_time / self.steps_per_collision
+
+    @property
+    def check_time(self) -> float:
+        """t_check = 2 √(d_l/g): an empty monitor region for this long is a jam, s."""
+        return 2.0 * math.sqrt(self.large_diameter / GRAVITY)
+
+    @property
+    def effective_field_cell_size(self) -> float:
+        return self.field_cell_size if self.field_cell_size > 0 else 2.0 * self.large_diameter
+
+    @property
+    def hertz_collision_time(self) -> float:
+        """Hertzian collision time of two large grains, s (MODEL.md; Kondic 1999), β = 1/2:
+
+        t_col = I(β) (1 + β/2)^{1/(2+β)} [m/(E d^{1−β})]^{1/(2+β)} v_0^{−β/(2+β)},
+        E = Y/[3(1 − σ²)], v_0 = √(2 g d_l), I(β) = 2 ∫₀¹ (1 − u^{2+β})^{−1/2} du,
+        with m the mass of a large grain.
+        """
+        beta = 0.5
+        p = 2.0 + beta
+        integral = 2.0 * special.beta(1.0 / p, 0.5) / p
+        e_eff = self.youngs_modulus / (3.0 * (1.0 - self.poisson_ratio**2))
+        v0 = math.sqrt(2.0 * GRAVITY * self.large_diameter)
+        m = self.large_mass
+        return (
+            integral
+            * (1.0 + beta / 2.0) ** (1.0 / p)
+            * (m / (e_eff * self.large_diameter ** (1.0 - beta))) ** (1.0 / p)
+            * v0 ** (-beta / p)
+        )
+
+    def contact_kinds(self) -> dict[str, dict[str, float]]:
+        """For each kind of contact, its reduced mass (kg), normal and tangential angular
+        frequencies (rad/s) and damping rates (1/s). Used for the time-step safety check and
+        the analytic collision results.
+
+        The tangential frequency uses the effective tangential mass of two disks, for which a
+        contact-point impulse J changes the slip velocity by J(3/m_i + 3/m_j) (I = m d²/8).
+        """
+        kinds = {}
+        ms, ml = self.small_mass, self.large_mass
+        pairs = {
+            "large-large": (ml, ml, False),
+            "large-small": (ml, ms, False),
+            "small-small": (ms, ms, False),
+            "large-wall": (ml, None, True),
+            "small-wall": (ms, None, True),
+        }
+        kn, kt = self.normal_stiffness, self.tangential_stiffness
+        for name, (mi, mj, wall) in pairs.items():
+            mbar = mi if wall else mi * mj / (mi + mj)
+            m_tangential = mi / 3.0 if wall else 1.0 / (3.0 / mi + 3.0 / mj)
+            gamma = self.wall_normal_damping if wall else self.normal_damping
+            mu = self.wall_friction if wall else self.friction
+            omega_t = math.sqrt(kt / m_tangential) if (kt > 0 and mu > 0) else 0.0
+            # The tangential dashpot −γ_t m̄ v_t acts on the tangential effective mass.
+            gamma_t = (gamma / 2.0) * mbar / m_tangential if mu > 0 else 0.0
+            kinds[name] = {
+                "reduced_mass": mbar,
+                "omega_normal": math.sqrt(kn / mbar),
+                "omega_tangential": omega_t,
+                "damping_normal": gamma,
+                "damping_tangential": gamma_t,
+            }
+        return kinds
+
+    def max_stable_time_step(self) -> float:
+        """Largest Δt with ω Δt ≤ 1 and γ Δt ≤ 1 for every contact kind, s."""
+        rates = []
+        for kind in self.contact_kinds().values():
+            rates += [kind["omega_normal"], kind["omega_tangential"],
+                      kind["damping_normal"], kind["damping_tangential"]]
+        return MAX_OMEGA_DT / max(rates)
+
+    def summary(self) -> dict[str, float]:
+        """Derived numbers worth reporting with a run."""
+        return {
+            "normal_stiffness": self.normal_stiffness,
+            "tangential_stiffness": self.tangential_stiffness,
+            "normal_damping": self.normal_damping,
+            "wall_normal_damping": self.wall_normal_damping,
+            "time_step": self.time_step,
+            "max_stable_time_step": self.max_stable_time_step(),
+            "check_time": self.check_time,
+            "collision_time": self.collision_time,
+            "hertz_collision_time": self.hertz_collision_time,
+        }
+
+
+def _closest(key: str, known) -> str | None:
+    import difflib
+
+    match = difflib.get_close_matches(key, list(known), n=1)
+    return match[0] if match else None
+
+
+def _coerce(key: str, annotation: Any, value: Any) -> Any:
+    kind = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
+    if kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise SceneError(key, f"must be true or false, got {value!r}")
+        return bool(value)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise SceneError(key, f"must be a whole number, got {value!r}")
+        return int(value)
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise SceneError(key, f"must be a number, got {value!r}")
+        return float(value)
+    if kind == "str":
+        if not isinstance(value, str):
+            raise SceneError(key, f"must be a string, got {value!r}")
+        return value
+    return value
+
+
+def _require(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise SceneError(key, message)
+
+
+def _validate(s: Scene) -> None:
+    for f in fields(s):
+        value = getattr(s, f.name)
+        if f.type in ("float", float):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise SceneError(f.name, f"must be a number, got {value!r}")
+            _require(math.isfinite(value), f.name, f"must be finite, got {value!r}")
+        elif f.type in ("int", int):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise SceneError(f.name, f"must be a whole number, got {value!r}")
+        elif f.type in ("bool", bool):
+            _require(isinstance(value, (bool, np.bool_)), f.name,
+                     f"must be true or false, got {value!r}")
+
+    _require(s.n_grains >= 1, "n_grains", f"must be at least 1, got {s.n_grains}")
+    _require(s.n_grains <= 2_000_000, "n_grains", f"must be at most 2,000,000, got {s.n_grains}")
+    for key in ("hopper_width", "outlet_width", "wall_particle_diameter", "small_diameter",
+                "large_diameter", "thickness", "density", "youngs_modulus", "collision_time",
+                "steps_per_collision", "max_time", "shake_period", "sample_interval",
+                "field_window", "settle_speed", "max_settle_time", "exit_depth",
+                "neighbour_skin", "overlap_limit", "wall_particle_spacing"):
+        value = getattr(s, key)
+        _require(value > 0, key, f"must be > 0, got {value!r}")
+    _require(0.0 <= s.wall_angle < 90.0, "wall_angle",
+             f"must be in [0, 90) degrees, got {s.wall_angle!r}")
+    _require(s.outlet_width < s.hopper_width, "outlet_width",
+             f"must be smaller than hopper_width = {s.hopper_width} m, got {s.outlet_width!r}")
+    _require(s.small_diameter <= s.large_diameter, "small_diameter",
+             f"must not exceed large_diameter = {s.large_diameter} m, got {s.small_diameter!r}")
+    _require(s.large_diameter <= 4.0 * s.small_diameter + 1e-15, "large_diameter",
+             "size ratio d_l/d_s must be at most 4 "
+             f"(got {s.large_diameter / s.small_diameter:.3g})")
+    _require(0.0 <= s.small_fraction <= 1.0, "small_fraction",
+             f"must be in [0, 1], got {s.small_fraction!r}")
+    _require(0.0 < s.restitution <= 1.0, "restitution",
+             f"must be in (0, 1], got {s.restitution!r}")
+    _require(0.0 < s.wall_restitution <= 1.0, "wall_restitution",
+             f"must be in (0, 1], got {s.wall_restitution!r}")
+    _require(s.friction >= 0.0, "friction", f"must be >= 0, got {s.friction!r}")
+    _require(s.wall_friction >= 0.0, "wall_friction", f"must be >= 0, got {s.wall_friction!r}")
+    _require(0.0 <= s.poisson_ratio < 1.0, "poisson_ratio",
+             f"must be in [0, 1), got {s.poisson_ratio!r}")
+    _require(s.tangential_stiffness_ratio > 0.0, "tangential_stiffness_ratio",
+             f"must be > 0 (use friction_model = \"kinetic\" for k_t = 0), "
+             f"got {s.tangential_stiffness_ratio!r}")
+    _require(s.friction_model in FRICTION_MODELS, "friction_model",
+             f"must be one of {', '.join(map(repr, FRICTION_MODELS))}, got {s.friction_model!r}")
+    _require(s.integrator in INTEGRATORS, "integrator",
+             f"must be one of {', '.join(map(repr, INTEGRATORS))}, got {s.integrator!r}")
+    _require(s.shake_direction in SHAKE_DIRECTIONS, "shake_direction",
+             f"must be one of {', '.join(map(repr, SHAKE_DIRECTIONS))}, "
+             f"got {s.shake_direction!r}")
+    _require(s.shake_amplitude >= 0.0, "shake_amplitude",
+             f"must be >= 0, got {s.shake_amplitude!r}")
+    _require(s.max_shakes >= 1, "max_shakes", f"must be at least 1, got {s.max_shakes!r}")
+    _require(s.overlap_limit < 1.0, "overlap_limit",
+             f"must be < 1 (a fraction of the smaller diameter), got {s.overlap_limit!r}")
+    _require(s.field_cell_size >= 0.0, "field_cell_size",
+             f"must be >= 0 (0 means 2 large diameters), got {s.field_cell_size!r}")
+    _require(s.exit_depth > 2.0 * s.large_diameter, "exit_depth",
+             f"must exceed the jam-monitor depth 2 d_l = {2 * s.large_diameter:.4g} m, "
+             f"got {s.exit_depth!r}")
+    _require(s.field_window >= s.time_step, "field_window",
+             f"must be at least one time step ({s.time_step:.3g} s), got {s.field_window!r}")
+    dt_max = s.max_stable_time_step()
+    if s.time_step > dt_max:
+        delta_min = s.collision_time / dt_max
+        raise SceneError(
+            "steps_per_collision",
+            f"δ = {s.steps_per_collision:g} gives Δt = {s.time_step:.3g} s, unsafe for the "
+            f"stiffest, lightest or most damped contact in this scene (safe Δt ≤ {dt_max:.3g} s); "
+            f"use steps_per_collision ≥ {math.ceil(delta_min)}",
+        )
