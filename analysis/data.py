@@ -1,0 +1,218 @@
+"""Reading a campaign dataset (docs/dataset.md): tasks, grid points and the ragged jam log.
+
+Every estimator in :mod:`analysis` starts from the same few questions about a dataset: which
+tasks have finished, which grid point each belongs to, what the scene parameters of a point are,
+and which jams belong to which task. They are answered here once, so that the estimators agree
+on them.
+
+Grid points are described by an ``xarray.Dataset`` on the dimension ``point`` whose
+coordinates are the scene parameters that vary over the grid (``outlet_width``, ``wall_angle``
+and any others, under their scene names). Every estimator returns results on that dimension.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+FINISHED_STATUSES = ("empty", "unjammable", "stalled", "jammed", "time_limit")
+"""Task statuses of a realization that ran to its end (docs/dataset.md)."""
+
+#: Coordinates on ``task`` that identify a realization rather than a scene parameter.
+_NON_SCENE_COORDS = ("task", "realization", "seed", "point")
+
+GRAVITY = 9.81
+"""g, m s-2 (the value the kernel uses)."""
+
+
+def open_campaign(path: str | Path) -> xr.Dataset:
+    """Open ``<output>/campaign.nc`` (or a path to the file itself) fully into memory.
+
+    Loading into memory closes the file at once, so a campaign that is still running can
+    rewrite it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "campaign.nc"
+    if not path.exists():
+        raise FileNotFoundError(f"no campaign dataset at {path} (run `campaign gather` first)")
+    with xr.open_dataset(path) as ds:
+        return ds.load()
+
+
+def finished_mask(ds: xr.Dataset) -> xr.DataArray:
+    """Boolean [task]: the task ran to its end (not ``failed``, not ``pending``)."""
+    status = ds["status"].astype(str)
+    return status.isin(list(FINISHED_STATUSES))
+
+
+def status_counts(ds: xr.Dataset) -> dict[str, int]:
+    """Number of tasks in each status, e.g. ``{"empty": 40, "failed": 1, "pending": 3}``."""
+    values, counts = np.unique(ds["status"].values.astype(str), return_counts=True)
+    return {str(v): int(c) for v, c in zip(values, counts)}
+
+
+def grid_parameters(ds: xr.Dataset) -> list[str]:
+    """Names of the scene parameters that are coordinates on ``task`` (vary over the grid).
+
+    ``outlet_width`` and ``wall_angle`` come first (always present), the others follow in the
+    dataset's order.
+    """
+    names = [
+        str(name) for name, coord in ds.coords.items()
+        if coord.dims == ("task",) and name not in _NON_SCENE_COORDS
+    ]
+    first = [n for n in ("outlet_width", "wall_angle") if n in names]
+    return first + [n for n in names if n not in first]
+
+
+def points(ds: xr.Dataset) -> xr.Dataset:
+    """The grid points: a Dataset on ``point`` with the grid parameters as coordinates.
+
+    Also carries ``n_tasks`` (realizations in the grid) and ``n_finished`` (finished ones), so
+    that every table can say how much of a point has run.
+    """
+    point_of_task = ds["point"].values.astype(int)
+    ids = np.unique(point_of_task)
+    first = np.array([np.flatnonzero(point_of_task == p)[0] for p in ids])
+    coords = {"point": ids}
+    for name in grid_parameters(ds):
+        coords[name] = ("point", ds[name].values[first], dict(ds[name].attrs))
+    finished = finished_mask(ds).values
+    n_tasks = np.array([(point_of_task == p).sum() for p in ids])
+    n_finished = np.array([(finished & (point_of_task == p)).sum() for p in ids])
+    return xr.Dataset(
+        {
+            "n_tasks": ("point", n_tasks, {"units": "1", "long_name": "realizations in the grid"}),
+            "n_finished": ("point", n_finished,
+                           {"units": "1", "long_name": "finished realizations"}),
+        },
+        coords=coords,
+    )
+
+
+def tasks_of_point(ds: xr.Dataset, point: int, finished_only: bool = True) -> np.ndarray:
+    """Indices on ``task`` of the tasks of one grid point (finished ones by default)."""
+    mask = ds["point"].values.astype(int) == int(point)
+    if finished_only:
+        mask &= finished_mask(ds).values
+    return np.flatnonzero(mask)
+
+
+def jams_of_tasks(ds: xr.Dataset, tasks: np.ndarray) -> np.ndarray:
+    """Indices on ``jam`` of the jams of the given tasks (indices on ``task``)."""
+    if "jam_task" not in ds or ds.sizes.get("jam", 0) == 0:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(np.isin(ds["jam_task"].values.astype(int), np.asarray(tasks)))
+
+
+def jammed_intervals(ds: xr.Dataset, task: int) -> np.ndarray:
+    """[n_jams, 2] simulated-time intervals (s) during which a task was not flowing.
+
+    A jam begins at ``jam_time``; the next flowing interval begins at the next jam's
+    ``jam_time − survival_time`` or, for the last jam, at ``end_time − final_flow_time``.
+    Between the two lie the detection delay and the shakes. An unjammable or jammed run's last
+    jam lasts to the end of the run.
+    """
+    jams = jams_of_tasks(ds, np.array([task]))
+    if jams.size == 0:
+        return np.zeros((0, 2))
+    jam_time = ds["jam_time"].values[jams]
+    survival = ds["survival_time"].values[jams]
+    order = np.argsort(jam_time)
+    jam_time, survival = jam_time[order], survival[order]
+    end_time = float(ds["end_time"].values[task])
+    final_flow = float(ds["final_flow_time"].values[task])
+    restart = np.empty_like(jam_time)
+    restart[:-1] = jam_time[1:] - survival[1:]
+    restart[-1] = end_time - final_flow if final_flow > 0 else end_time
+    return np.column_stack([jam_time, np.maximum(restart, jam_time)])
+
+
+def scene_defaults(ds: xr.Dataset) -> dict:
+    """The scene parameters common to all tasks (global attribute ``scene_defaults``)."""
+    text = ds.attrs.get("scene_defaults", "{}")
+    try:
+        return dict(json.loads(text)) if isinstance(text, str) else {}
+    except json.JSONDecodeError:
+        return {}
+
+
+def scene_of_point(ds: xr.Dataset, pts: xr.Dataset, point_index: int) -> dict:
+    """Scene parameters of one grid point: the defaults updated with the point's coordinates.
+
+    ``point_index`` is a position on ``pts.point``; values are plain Python numbers.
+    """
+    scene = scene_defaults(ds)
+    for name in grid_parameters(ds):
+        value = pts[name].values[point_index]
+        scene[name] = value.item() if hasattr(value, "item") else value
+    return scene
+
+
+def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarray]:
+    """Positions on ``point`` grouped by every grid parameter except ``along``.
+
+    For a fit against outlet width (jam probability, Beverloo) each group is one curve: one
+    wall angle (and one restitution, friction, ... when those vary too). Within a group the
+    positions are sorted by ``along``.
+    """
+    others = [n for n in pts.coords if n not in ("point", along) and pts[n].dims == ("point",)]
+    keys = [tuple(_hashable(pts[n].values[i]) for n in others) for i in range(pts.sizes["point"])]
+    groups: dict[tuple, list[int]] = {}
+    for i, key in enumerate(keys):
+        groups.setdefault(key, []).append(i)
+    result = []
+    for members in groups.values():
+        members = np.array(members)
+        result.append(members[np.argsort(pts[along].values[members])])
+    return result
+
+
+def describe_point(pts: xr.Dataset, i: int) -> str:
+    """Human-readable label of one grid point, e.g. ``"D = 3.0 cm, θ = 60°, restitution = 0.5"``."""
+    parts = []
+    for name in pts.coords:
+        if name == "point" or pts[name].dims != ("point",):
+            continue
+        value = pts[name].values[i]
+        if name == "outlet_width":
+            parts.append(f"D = {100 * float(value):.3g} cm")
+        elif name == "wall_angle":
+            parts.append(f"θ = {float(value):.3g}°")
+        else:
+            parts.append(f"{name} = {_fmt(value)}")
+    return ", ".join(parts)
+
+
+def point_label_dict(pts: xr.Dataset, i: int) -> dict:
+    """Grid coordinates of one point as a JSON-ready dict."""
+    out = {"point": int(pts["point"].values[i])}
+    for name in pts.coords:
+        if name != "point" and pts[name].dims == ("point",):
+            out[str(name)] = _plain(pts[name].values[i])
+    return out
+
+
+def _hashable(value):
+    value = _plain(value)
+    if isinstance(value, float) and math.isnan(value):
+        return "nan"
+    return value
+
+
+def _plain(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _fmt(value) -> str:
+    value = _plain(value)
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)

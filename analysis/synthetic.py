@@ -1,0 +1,453 @@
+"""Synthetic campaign datasets with known truth, following docs/dataset.md exactly.
+
+The estimators in :mod:`analysis` are developed and tested against these. A synthetic
+realization is not a simulation; it draws what the kernel would record from simple laws whose
+parameters are then known:
+
+- **flux**: the 2D Beverloo law V = C ρ_b √g (D − k d)^{3/2} (ρ_b areal bulk density, d the
+  realization's mean diameter), with k depending on the wall angle, times (1 + ε),
+  ε ~ N(0, ``flux_noise``²) per realization; grains leave at the constant rate V/m̄;
+- **jams**: probability per discharged grain p(D) = exp(α − a x) (``jam_law="exponential"``)
+  or exp(α − b x²) (``"gaussian"``) with x = D/d̄, d̄ the nominal mean diameter; at a grid
+  point the jams form a Poisson process in *flowing* time with rate λ = p(D)·V_nom/m̄, so
+  survival times are exactly exponential with mean τ = 1/λ, and the last flowing interval of
+  each realization (ended by emptying) is right-censored. ``hazard_slope`` s ≠ 0 makes the
+  rate depend on the grains remaining N, λ(N) = λ (1 + s (N/N₀ − ½)), to test the
+  constant-rate test's power;
+- each jam lasts the detection delay t_check plus its shakes (geometric, mean 1.25), each of
+  duration ``shake_period``;
+- some tasks can be ``failed`` or ``pending``; optional coarse-grained fields are smooth
+  analytic maps over the hopper.
+
+The truth is stored as JSON in the global attribute ``synthetic_truth`` (see :func:`truth`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+import xarray as xr
+
+from .data import GRAVITY
+
+_FIELD_QUANTITIES = {"speed": "m s-1", "vx": "m s-1", "vy": "m s-1", "pressure": "1"}
+
+DEFAULT_SCENE = {
+    "hopper_width": 0.43,
+    "small_diameter": 0.00602,
+    "large_diameter": 0.00770,
+    "small_fraction": 0.62,
+    "thickness": 0.0032,
+    "density": 1000.0,
+    "restitution": 0.5,
+    "friction": 0.8,
+    "shake_period": 0.04,
+    "sample_interval": 0.05,
+}
+
+
+def default_k(wall_angle: float) -> float:
+    """Synthetic Beverloo k(θ) = 1.6 − 0.008 θ/° (an arbitrary smooth truth)."""
+    return 1.6 - 0.008 * float(wall_angle)
+
+
+def make_campaign(
+    outlet_widths: Sequence[float] = (0.030, 0.035, 0.040, 0.045),
+    wall_angles: Sequence[float] = (30.0, 60.0),
+    n_realizations: int = 6,
+    *,
+    n_grains: int = 2000,
+    extra_axes: Mapping[str, Sequence[float]] | None = None,
+    jam_law: str = "exponential",
+    jam_intercept: float = 2.7,
+    jam_coefficient: float = 1.8,
+    hazard_slope: float = 0.0,
+    beverloo_C: float = 0.6,
+    beverloo_k=default_k,
+    flux_noise: float = 0.03,
+    packing_fraction: float = 0.82,
+    n_failed: int = 0,
+    n_pending: int = 0,
+    fields: bool = False,
+    field_cells: tuple[int, int] = (10, 16),
+    max_time: float = 200.0,
+    seed: int = 0,
+) -> xr.Dataset:
+    """Build a synthetic campaign dataset (docs/dataset.md) with known truth.
+
+    Parameters
+    ----------
+    outlet_widths : sequence of float
+        Outlet widths D of the grid, m.
+    wall_angles : sequence of float
+        Wall angles θ of the grid, degrees.
+    n_realizations : int
+        Realizations per grid point.
+    n_grains : int
+        Grains per realization N₀.
+    extra_axes : mapping, optional
+        Further grid axes, e.g. ``{"restitution": [0.3, 0.5]}``; they do not change the truth.
+    jam_law : {"exponential", "gaussian"}
+        p(D) = exp(α − a D/d̄) or exp(α − b (D/d̄)²), per discharged grain.
+    jam_intercept, jam_coefficient : float
+        α and a (or b).
+    hazard_slope : float
+        s in λ(N) = λ (1 + s (N/N₀ − ½)); 0 gives a constant jam rate. |s| < 2.
+    beverloo_C : float
+        Beverloo constant C (dimensionless).
+    beverloo_k : callable or mapping
+        k as a function of θ (degrees), or a mapping θ → k.
+    flux_noise : float
+        Relative standard deviation of a realization's flux about the Beverloo law.
+    packing_fraction : float
+        Mean area fraction φ of the settled packing; ρ_b = ρ h φ.
+    n_failed, n_pending : int
+        Tasks (chosen at random) reported as ``failed`` or ``pending``.
+    fields : bool
+        Add coarse-grained fields for the finished tasks.
+    field_cells : (int, int)
+        (ny, nx) cells of the fields.
+    max_time : float
+        A realization whose run would exceed this simulated time ends as ``time_limit``, s.
+    seed : int
+        Seed of the random generator.
+
+    Returns
+    -------
+    xarray.Dataset
+        A campaign dataset; ``truth(ds)`` gives the parameters it was drawn from.
+    """
+    if jam_law not in ("exponential", "gaussian"):
+        raise ValueError(f"jam_law must be 'exponential' or 'gaussian', got {jam_law!r}")
+    if abs(hazard_slope) >= 2:
+        raise ValueError(f"hazard_slope must be in (-2, 2), got {hazard_slope!r}")
+    rng = np.random.default_rng(seed)
+    scene = dict(DEFAULT_SCENE, n_grains=n_grains, max_time=max_time)
+    k_of = beverloo_k if callable(beverloo_k) else (lambda th: float(beverloo_k[th]))
+
+    d_s, d_l, f_s = scene["small_diameter"], scene["large_diameter"], scene["small_fraction"]
+    d_nominal = f_s * d_s + (1 - f_s) * d_l
+    mass_s = scene["density"] * scene["thickness"] * math.pi * d_s**2 / 4
+    mass_l = scene["density"] * scene["thickness"] * math.pi * d_l**2 / 4
+    m_grain = f_s * mass_s + (1 - f_s) * mass_l
+    rho_b_nominal = scene["density"] * scene["thickness"] * packing_fraction
+    check_time = 2.0 * math.sqrt(d_l / GRAVITY)
+
+    axes = {"outlet_width": list(outlet_widths), "wall_angle": list(wall_angles)}
+    for name, values in (extra_axes or {}).items():
+        axes[name] = list(values)
+        scene.pop(name, None)
+    combos = list(itertools.product(*axes.values()))
+    n_points = len(combos)
+    n_tasks = n_points * n_realizations
+
+    def jam_probability(D):
+        x = D / d_nominal
+        power = 1 if jam_law == "exponential" else 2
+        return math.exp(jam_intercept - jam_coefficient * x**power)
+
+    def beverloo(D, theta, rho_b, d):
+        gap = max(D - k_of(theta) * d, 0.0)
+        return beverloo_C * rho_b * math.sqrt(GRAVITY) * gap**1.5
+
+    status_of = np.array(["empty"] * n_tasks, dtype=object)
+    bad = rng.choice(n_tasks, size=n_failed + n_pending, replace=False)
+    status_of[bad[:n_failed]] = "failed"
+    status_of[bad[n_failed:]] = "pending"
+
+    per_task = {k: [] for k in (
+        "status", "error", "n_grains", "empty_time", "end_time", "shaking_time", "n_jams",
+        "final_flow_time", "mass_flux", "bulk_density", "packing_fraction", "mean_diameter",
+        "grain_mass", "wall_time", "settle_wall_time", "grain_steps_per_second",
+        "max_overlap_fraction", "n_steps", "rank", "grains_exited")}
+    coords = {name: [] for name in axes}
+    coords.update(realization=[], seed=[], point=[])
+    jam_rows, shake_rows, trajectories = [], [], []
+    truth_points = []
+
+    for p, combo in enumerate(combos):
+        params = dict(zip(axes, combo))
+        D, theta = params["outlet_width"], params["wall_angle"]
+        flux_nominal = beverloo(D, theta, rho_b_nominal, d_nominal)
+        rate_nominal = flux_nominal / m_grain               # grains per second
+        hazard = jam_probability(D) * rate_nominal          # jams per flowing second
+        truth_points.append({
+            **params, "point": p, "mean_survival_time": 1.0 / hazard if hazard > 0 else math.inf,
+            "jam_probability": jam_probability(D), "mass_flux": flux_nominal,
+            "beverloo_k": k_of(theta)})
+        for r in range(n_realizations):
+            t = p * n_realizations + r
+            for name, value in params.items():
+                coords[name].append(value)
+            coords["realization"].append(r)
+            coords["seed"].append(int(rng.integers(0, 2**62)))
+            coords["point"].append(p)
+            status = status_of[t]
+            n_large = rng.binomial(n_grains, 1 - f_s)
+            d_mean = (n_large * d_l + (n_grains - n_large) * d_s) / n_grains
+            phi = packing_fraction * (1 + 0.005 * rng.standard_normal())
+            rho_b = scene["density"] * scene["thickness"] * phi
+            total_mass = n_large * mass_l + (n_grains - n_large) * mass_s
+            if status != "empty":
+                _append_unfinished(per_task, status, n_grains, r)
+                trajectories.append(None)
+                continue
+            flux = beverloo(D, theta, rho_b, d_mean) * (1 + flux_noise * rng.standard_normal())
+            rate = flux / (total_mass / n_grains)
+            flow_needed = n_grains / rate                   # flowing time to empty
+            survival, remaining = _draw_jams(rng, hazard, hazard_slope, flow_needed, n_grains)
+            ended = "empty"
+            flowing_total = flow_needed
+            shakes = rng.geometric(0.8, size=survival.size)
+            durations = check_time + shakes * scene["shake_period"]
+            end_time = flow_needed + durations.sum()
+            if end_time > max_time:
+                # Keep the jams that began before max_time; the run stops flowing there.
+                starts = np.cumsum(survival) + np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+                keep = starts + durations <= max_time
+                keep = np.cumprod(keep).astype(bool)
+                survival, remaining = survival[keep], remaining[keep]
+                shakes, durations = shakes[keep], durations[keep]
+                flowing_total = max_time - durations.sum()
+                end_time = max_time
+                ended = "time_limit"
+            final_flow = flowing_total - survival.sum()
+            jam_time = np.cumsum(survival) + np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+            for j in range(survival.size):
+                jam_rows.append((t, jam_time[j], jam_time[j] + check_time, survival[j],
+                                 shakes[j], remaining[j]))
+                for s in range(shakes[j]):
+                    shake_rows.append((t, jam_time[j] + check_time + s * scene["shake_period"]))
+            exited = n_grains if ended == "empty" else int(min(n_grains, rate * flowing_total))
+            trajectories.append((jam_time, durations, rate, end_time))
+            n_steps = int(end_time / 1.6e-5)
+            speed = 2.0e6 * (1 + 0.05 * rng.standard_normal())
+            row = {
+                "status": ended, "error": "", "n_grains": n_grains,
+                "empty_time": flow_needed if ended == "empty" else math.nan,
+                "end_time": end_time, "shaking_time": float(shakes.sum() * scene["shake_period"]),
+                "n_jams": int(survival.size), "final_flow_time": float(final_flow),
+                "mass_flux": flux, "bulk_density": rho_b, "packing_fraction": phi,
+                "mean_diameter": d_mean, "grain_mass": total_mass,
+                "wall_time": n_steps * 0.6 * n_grains / speed,
+                "settle_wall_time": float(rng.choice([0.0, 30.0])),
+                "grain_steps_per_second": speed, "max_overlap_fraction": 0.02,
+                "n_steps": n_steps, "rank": 1 + r % 2, "grains_exited": exited,
+            }
+            for key, value in row.items():
+                per_task[key].append(value)
+
+    ds = _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
+                   n_grains, fields, field_cells, d_l)
+    ds.attrs.update(_provenance(scene, seed))
+    ds.attrs["synthetic_truth"] = json.dumps({
+        "jam_law": jam_law, "jam_intercept": jam_intercept, "jam_coefficient": jam_coefficient,
+        "jam_diameter": d_nominal, "hazard_slope": hazard_slope, "beverloo_C": beverloo_C,
+        "flux_noise": flux_noise, "points": truth_points,
+    })
+    return ds
+
+
+def truth(ds: xr.Dataset) -> dict:
+    """The parameters a synthetic dataset was drawn from (attribute ``synthetic_truth``)."""
+    return json.loads(ds.attrs["synthetic_truth"])
+
+
+def _draw_jams(rng, hazard, slope, flow_needed, n_grains):
+    """Survival times of one realization: a Poisson process in flowing time on [0, flow_needed).
+
+    With a slope the rate is λ (1 + s (N/N₀ − ½)) with N = N₀ (1 − t/flow_needed), drawn by
+    thinning a process of rate λ (1 + |s|/2).
+    """
+    if hazard <= 0:
+        return np.zeros(0), np.zeros(0, dtype=int)
+    bound = hazard * (1 + abs(slope) / 2)
+    times, t = [], 0.0
+    while True:
+        t += rng.exponential(1 / bound)
+        if t >= flow_needed:
+            break
+        left = 1 - t / flow_needed
+        if rng.random() * bound <= hazard * (1 + slope * (left - 0.5)):
+            times.append(t)
+    times = np.array(times)
+    survival = np.diff(np.concatenate([[0.0], times]))
+    remaining = np.round(n_grains * (1 - times / flow_needed)).astype(int)
+    return survival, remaining
+
+
+def _append_unfinished(per_task, status, n_grains, r):
+    nan = math.nan
+    row = {
+        "status": status,
+        "error": "KernelError: overlap exceeded overlap_limit (synthetic failure)"
+        if status == "failed" else "",
+        "n_grains": n_grains, "empty_time": nan, "end_time": nan, "shaking_time": nan,
+        "n_jams": 0, "final_flow_time": nan, "mass_flux": nan, "bulk_density": nan,
+        "packing_fraction": nan, "mean_diameter": nan, "grain_mass": nan,
+        "wall_time": 12.0 if status == "failed" else nan, "settle_wall_time": nan,
+        "grain_steps_per_second": nan, "max_overlap_fraction": nan, "n_steps": 0,
+        "rank": 1 + r % 2 if status == "failed" else -1, "grains_exited": 0,
+    }
+    for key, value in row.items():
+        per_task[key].append(value)
+
+
+_TASK_ATTRS = {
+    "status": ("", "task status"),
+    "error": ("", "failure message"),
+    "n_grains": ("1", "grains in the realization"),
+    "empty_time": ("s", "time to empty, shaking time excluded"),
+    "end_time": ("s", "simulated time at the end of the run"),
+    "shaking_time": ("s", "total shaking time"),
+    "n_jams": ("1", "jams in the task"),
+    "final_flow_time": ("s", "last flowing interval (right-censored)"),
+    "mass_flux": ("kg s-1", "steady discharge rate"),
+    "bulk_density": ("kg m-2", "areal bulk density of the settled packing"),
+    "packing_fraction": ("1", "area fraction of the settled packing"),
+    "mean_diameter": ("m", "mean grain diameter"),
+    "grain_mass": ("kg", "total mass of the grains"),
+    "wall_time": ("s", "wall-clock time of the discharge"),
+    "settle_wall_time": ("s", "wall-clock time of settling"),
+    "grain_steps_per_second": ("s-1", "kernel speed"),
+    "max_overlap_fraction": ("1", "largest overlap / smaller diameter"),
+    "n_steps": ("1", "time steps of the discharge"),
+    "rank": ("1", "MPI rank that ran the task"),
+    "grains_exited": ("1", "grains that left the hopper"),
+}
+_COORD_ATTRS = {
+    "outlet_width": ("m", "outlet width D"),
+    "wall_angle": ("degree", "wall angle θ to the horizontal"),
+    "realization": ("1", "realization index within its grid point"),
+    "seed": ("1", "realization seed"),
+    "point": ("1", "grid point index"),
+}
+_INT_VARS = ("n_grains", "n_jams", "n_steps", "rank", "grains_exited")
+
+
+def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene, n_grains,
+              fields, field_cells, d_l):
+    data = {}
+    for name, values in per_task.items():
+        units, long_name = _TASK_ATTRS[name]
+        if name in ("status", "error"):
+            array = np.array(values, dtype=object)
+        elif name in _INT_VARS:
+            array = np.array(values, dtype=np.int64)
+        else:
+            array = np.array(values, dtype=float)
+        attrs = {"long_name": long_name}
+        if units:
+            attrs["units"] = units
+        data[name] = ("task", array, attrs)
+    task_coords = {}
+    for name, values in coords.items():
+        units, long_name = _COORD_ATTRS.get(name, ("1", name))
+        dtype = np.int64 if name in ("realization", "seed", "point") else float
+        task_coords[name] = ("task", np.array(values, dtype=dtype),
+                             {"units": units, "long_name": long_name})
+
+    jams = np.array(jam_rows, dtype=float).reshape(-1, 6)
+    jam_task = jams[:, 0].astype(np.int64)
+    n_tasks = len(per_task["status"])
+    data["jam_count"] = ("task", np.bincount(jam_task, minlength=n_tasks).astype(np.int64),
+                         {"units": "1", "long_name": "jams of each task",
+                          "sample_dimension": "jam"})
+    data["jam_task"] = ("jam", jam_task, {"units": "1", "long_name": "task of the jam"})
+    for col, (name, units, long_name) in enumerate([
+            ("jam_time", "s", "when the jam began"),
+            ("detection_time", "s", "when the jam was detected"),
+            ("survival_time", "s", "flowing time before the jam")], start=1):
+        data[name] = ("jam", jams[:, col], {"units": units, "long_name": long_name})
+    data["shakes"] = ("jam", jams[:, 4].astype(np.int64),
+                      {"units": "1", "long_name": "shakes it took to unjam"})
+    data["jam_grains_remaining"] = ("jam", jams[:, 5].astype(np.int64),
+                                    {"units": "1", "long_name": "grains when the jam began"})
+    shakes = np.array(shake_rows, dtype=float).reshape(-1, 2)
+    shake_task = shakes[:, 0].astype(np.int64)
+    data["shake_count"] = ("task", np.bincount(shake_task, minlength=n_tasks).astype(np.int64),
+                           {"units": "1", "long_name": "shakes of each task",
+                            "sample_dimension": "shake"})
+    data["shake_task"] = ("shake", shake_task, {"units": "1", "long_name": "task of the shake"})
+    data["shake_start"] = ("shake", shakes[:, 1], {"units": "s", "long_name": "shake start"})
+
+    # N(t) on a common time axis; carried forward past a task's end, -1 for unfinished tasks.
+    ends = [tr[3] for tr in trajectories if tr is not None]
+    t_max = max(ends) if ends else 0.0
+    sample_time = np.arange(0.0, t_max + scene["sample_interval"], scene["sample_interval"])
+    remaining = np.full((n_tasks, sample_time.size), -1, dtype=np.int64)
+    for k, tr in enumerate(trajectories):
+        if tr is None:
+            continue
+        jam_time, durations, rate, end_time = tr
+        t = np.minimum(sample_time, end_time)
+        jammed = np.zeros_like(t)
+        for start, length in zip(jam_time, durations):
+            jammed += np.clip(t - start, 0.0, length)
+        remaining[k] = np.clip(np.round(n_grains - rate * (t - jammed)), 0, n_grains)
+        if per_task["status"][k] == "empty":
+            remaining[k, sample_time >= end_time] = 0
+    data["sample_time"] = ("sample", sample_time, {"units": "s", "long_name": "time of N(t)"})
+    data["grains_remaining"] = (("task", "sample"), remaining,
+                                {"units": "1", "long_name": "grains in the hopper N(t)"})
+
+    ds = xr.Dataset(data, coords=task_coords)
+    if fields:
+        ds = _add_fields(ds, scene, n_grains, field_cells, d_l)
+    return ds
+
+
+def _add_fields(ds, scene, n_grains, field_cells, d_l):
+    """Smooth analytic fields: flow converging on the outlet, pressure growing with depth."""
+    ny, nx = field_cells
+    width = scene["hopper_width"]
+    x = (np.arange(nx) + 0.5) / nx * width - width / 2
+    height = 0.5 * width
+    y = (np.arange(ny) + 0.5) / ny * height
+    X, Y = np.meshgrid(x, y)
+    n_tasks = ds.sizes["task"]
+    finished = ds["status"].values != "pending"
+    finished &= ds["status"].values != "failed"
+    out = {}
+    for q in _FIELD_QUANTITIES:
+        out[f"{q}_mean"] = np.full((n_tasks, ny, nx), np.nan)
+        out[f"{q}_std"] = np.full((n_tasks, ny, nx), np.nan)
+    windows = np.zeros((n_tasks, ny, nx), dtype=np.int64)
+    for k in np.flatnonzero(finished):
+        D = float(ds["outlet_width"].values[k])
+        theta = math.radians(float(ds["wall_angle"].values[k]))
+        inside = Y >= (np.abs(X) - D / 2) * math.tan(theta) - 1e-12
+        r = np.hypot(X, Y) + D / 2
+        speed = 0.3 * (D / r) ** 1.0
+        out["speed_mean"][k] = np.where(inside, speed, np.nan)
+        out["vx_mean"][k] = np.where(inside, -speed * X / r, np.nan)
+        out["vy_mean"][k] = np.where(inside, -speed * Y / r, np.nan)
+        out["pressure_mean"][k] = np.where(inside, 2.0 + 40.0 * (height - Y) / height, np.nan)
+        for q in _FIELD_QUANTITIES:
+            out[f"{q}_std"][k] = 0.3 * np.abs(out[f"{q}_mean"][k]) + 0.01
+        windows[k] = np.where(inside, int(ds["end_time"].values[k] / 0.01), 0)
+    ds = ds.assign_coords()
+    ds["field_x"] = ("fx", x, {"units": "m", "long_name": "cell centre x"})
+    ds["field_y"] = ("fy", y, {"units": "m", "long_name": "cell centre y"})
+    for q, units in _FIELD_QUANTITIES.items():
+        for stat in ("mean", "std"):
+            ds[f"{q}_{stat}"] = (("task", "fy", "fx"), out[f"{q}_{stat}"],
+                                 {"units": units, "long_name": f"{q} {stat}"})
+    ds["field_windows"] = (("task", "fy", "fx"), windows,
+                           {"units": "1", "long_name": "time windows averaged"})
+    return ds
+
+
+def _provenance(scene, seed):
+    return {
+        "hopperflow_version": "synthetic", "git_commit": "", "numba_version": "",
+        "numpy_version": np.__version__, "mpi4py_version": "", "mpi_library": "",
+        "host": "synthetic", "command_line": "analysis.synthetic.make_campaign",
+        "grid_file": "", "grid_sha256": "", "root_seed": int(seed),
+        "campaign_name": "synthetic", "started": "2026-01-01T00:00:00Z",
+        "finished": "2026-01-01T01:00:00Z", "scene_defaults": json.dumps(scene),
+    }
