@@ -1,0 +1,11 @@
+"""One realization of 2D hopper discharge: a Numba DEM kernel and the Python around it.
+
+Importing this package compiles nothing; kernels compile (or load from Numba's on-disk cache)
+the first time a realization runs. See docs/ARCHITECTURE.md for the API.
+"""
+
+from .realization import KernelError, Realization, RunResult, estimate_cost, packing_key
+from .scene import Scene, SceneError
+
+__all__ = ["Scene", "SceneError", "Realization", "RunResult", "KernelError", "estimate_cost",
+           "packing_key"]

@@ -45,8 +45,9 @@ How the LAMMPS set-up matches our model (docs/model.md, kernel/scene.py)
   ``exit_y`` and atoms that cross it are dropped (``thermo_modify lost ignore``) — the cheapest
   way; grain-steps are counted with the mean of the grain counts before and after the timed run.
 - One core: one MPI rank (the module is used in a serial process), ``OMP_NUM_THREADS=1`` and the
-  plain (not ``/omp``) styles. LAMMPS writes nothing to stdout (``-screen none``) and its log goes
-  to ``log_file`` if given, otherwise nowhere.
+  plain (not ``/omp``) styles. LAMMPS writes nothing to stdout (``-screen none``); its log goes
+  to ``log_file`` if given, otherwise to a temporary file that is read (loop time, neighbour-list
+  builds) and deleted.
 
 The LAMMPS wheel loads ``libmpi.so.12``, which the ``mpich`` wheel installs in ``<venv>/lib``, a
 directory the dynamic loader does not search. :func:`import_lammps` preloads that library from
@@ -63,6 +64,7 @@ import ctypes
 import math
 import os
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -316,6 +318,22 @@ def grain_state(lmp) -> dict[str, np.ndarray]:
             "diameter": 2.0 * r[sel][order]}
 
 
+def _parse_log(text: str) -> dict[str, float]:
+    """Loop time, neighbour-list builds and list size of the last run in a LAMMPS log."""
+    import re  # noqa: PLC0415
+
+    def last(pattern: str) -> float:
+        found = re.findall(pattern, text)
+        return float(found[-1]) if found else float("nan")
+
+    return {
+        "lammps_loop_seconds": last(r"Loop time of ([0-9.eE+-]+) on"),
+        "neighbor_list_builds": last(r"Neighbor list builds = ([0-9]+)"),
+        "dangerous_builds": last(r"Dangerous builds = ([0-9]+)"),
+        "neighbors_per_atom": last(r"Ave neighs/atom = ([0-9.eE+-]+)"),
+    }
+
+
 def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wall_diameter,
                *, density, thickness, normal_stiffness, tangential_stiffness, normal_damping,
                wall_normal_damping, friction, wall_friction, time_step, n_steps,
@@ -347,7 +365,10 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
     -------
     dict with grain_steps_per_second, seconds, n_steps, n_grains (mean of the counts before and
     after the timed run, used for the rate), n_grains_start, n_grains_end, warmup_steps,
-    lammps_version, pair_style, time_step, skin, and lammps_loop_seconds (LAMMPS's own timer).
+    lammps_version, pair_style, time_step, skin; from LAMMPS's log of the timed run:
+    lammps_loop_seconds (its own timer of the step loop), neighbor_list_builds,
+    dangerous_builds, neighbors_per_atom (LAMMPS's "Ave neighs/atom": half-list pairs per
+    atom, walls included, within contact distance + skin).
     """
     n_steps = int(n_steps)
     warmup_steps = int(warmup_steps)
@@ -355,28 +376,34 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     if warmup_steps < 0:
         raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
-    lmp, info = setup_lammps(
-        grain_position, grain_velocity, grain_diameter, wall_position, wall_diameter,
-        density=density, thickness=thickness, normal_stiffness=normal_stiffness,
-        tangential_stiffness=tangential_stiffness, normal_damping=normal_damping,
-        wall_normal_damping=wall_normal_damping, friction=friction, wall_friction=wall_friction,
-        time_step=time_step, gravity=gravity, skin=skin, exit_y=exit_y,
-        grain_angular_velocity=grain_angular_velocity, pair_style=pair_style,
-        clip_normal=clip_normal, log_file=log_file)
+    own_log = log_file is None
+    if own_log:  # LAMMPS's log is parsed for its loop time and neighbour-list builds
+        fd, log_file = tempfile.mkstemp(prefix="lammps_bench_", suffix=".log")
+        os.close(fd)
     try:
-        if warmup_steps:
-            lmp.command(f"run {warmup_steps} post no")
-        n_start = count_grains(lmp)
-        t0 = time.perf_counter()
-        lmp.command(f"run {n_steps} post no")
-        seconds = time.perf_counter() - t0
-        n_end = count_grains(lmp)
+        lmp, info = setup_lammps(
+            grain_position, grain_velocity, grain_diameter, wall_position, wall_diameter,
+            density=density, thickness=thickness, normal_stiffness=normal_stiffness,
+            tangential_stiffness=tangential_stiffness, normal_damping=normal_damping,
+            wall_normal_damping=wall_normal_damping, friction=friction,
+            wall_friction=wall_friction, time_step=time_step, gravity=gravity, skin=skin,
+            exit_y=exit_y, grain_angular_velocity=grain_angular_velocity,
+            pair_style=pair_style, clip_normal=clip_normal, log_file=log_file)
         try:
-            loop_seconds = float(lmp.extract_global("looptime"))
-        except Exception:  # noqa: BLE001 - not exposed by every version
-            loop_seconds = float("nan")
+            if warmup_steps:
+                lmp.command(f"run {warmup_steps} post no")
+            n_start = count_grains(lmp)
+            t0 = time.perf_counter()
+            lmp.command(f"run {n_steps}")
+            seconds = time.perf_counter() - t0
+            n_end = count_grains(lmp)
+        finally:
+            lmp.close()
+        with open(log_file, encoding="utf-8", errors="replace") as fh:
+            log_stats = _parse_log(fh.read())
     finally:
-        lmp.close()
+        if own_log:
+            os.unlink(log_file)
     n_mean = 0.5 * (n_start + n_end)
     return {
         "grain_steps_per_second": n_mean * n_steps / seconds,
@@ -390,7 +417,7 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
         "pair_style": info["pair_style"],
         "time_step": float(time_step),
         "skin": info["skin"],
-        "lammps_loop_seconds": loop_seconds,
+        **log_stats,
     }
 
 
@@ -442,7 +469,7 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description="LAMMPS rate on a settled dense pile (one core)")
     p.add_argument("--grains", type=int, default=8750)
-    p.add_argument("--settle-steps", type=int, default=30000)
+    p.add_argument("--settle-steps", type=int, default=100000)
     p.add_argument("--warmup-steps", type=int, default=200)
     p.add_argument("--steps", type=int, default=5000)
     p.add_argument("--pair-style", default="auto", choices=PAIR_STYLES)
@@ -457,10 +484,14 @@ def main(argv=None) -> int:
     lmp, _ = setup_lammps(grains, np.zeros_like(grains), d, walls,
                           scene.wall_particle_diameter, pair_style=a.pair_style, **params)
     try:
+        lmp.command("compute contacts grains contact/atom")
+        lmp.command("compute total_contacts grains reduce sum c_contacts")
+        lmp.command("variable contacts equal c_total_contacts")
         t0 = time.perf_counter()
         lmp.command(f"run {a.settle_steps} post no")
         settle_seconds = time.perf_counter() - t0
         st = grain_state(lmp)
+        contacts = lmp.extract_variable("contacts")
     finally:
         lmp.close()
     result = run_lammps(st["position"], st["velocity"], st["diameter"], walls,
@@ -469,7 +500,12 @@ def main(argv=None) -> int:
                         grain_angular_velocity=st["angular_velocity"], **params)
     result["settle_steps"] = a.settle_steps
     result["settle_seconds"] = settle_seconds
-    result["max_speed_after_settling"] = float(np.linalg.norm(st["velocity"], axis=1).max())
+    speed = np.linalg.norm(st["velocity"], axis=1)
+    result["max_speed_after_settling"] = float(speed.max())
+    result["mean_speed_after_settling"] = float(speed.mean())
+    # Overlaps per grain (grain-grain counted for both grains, grain-wall once).
+    result["contacts_per_grain_after_settling"] = contacts / len(speed)
+    result["pile_height"] = float(st["position"][:, 1].max())
     result["normal_stiffness"] = params["normal_stiffness"]
     result["normal_damping"] = params["normal_damping"]
     print(json.dumps(result, indent=2))

@@ -1,0 +1,390 @@
+"""The compiled run loop: predict, (re)list, forces, correct, observe, for a chunk of steps.
+
+One module-level kernel serves every scene: the integrator, friction, springs, jam monitor,
+shaking and fields are integer flags in ``iprm`` (STYLE.md: flags load from the cache in
+milliseconds where closures or jitted-function arguments recompiled in every process). Work a
+scene does not need is skipped and its arrays are allocated with length 0.
+
+The kernel never raises: it returns a status code (``kernel.layout``), and the Python side turns
+finished states into a result and errors into :class:`kernel.realization.KernelError`. Every
+"grow a log" request is made at the start of a step, before the state changes, so the caller
+can enlarge the array and call again without breaking bit-identity.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import layout as L
+from .contacts import contact_force
+from .integrators import gear_correct, gear_predict, verlet_correct, verlet_predict
+from .neighbours import rebuild
+
+PARK_X = 1.0e3
+"""Grains that left are parked at (PARK_X + id, 0), 1 m apart, far from everything, so that
+stale list entries can never overlap; they are dropped at the next list rebuild."""
+
+
+@njit(cache=True)
+def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
+    """Contact forces and torques on every grain. Returns RUNNING or ERR_OVERLAP."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
+    wall_base = walls[0]
+    force, torque, normal_load = scratch
+    n = ist[L.S_N]
+    dt = prm[L.P_DT]
+    inv_dt = 1.0 / dt
+    kn = prm[L.P_KN]
+    kt = prm[L.P_KT]
+    gamma_n = prm[L.P_GAMMA_N]
+    gamma_w = prm[L.P_GAMMA_W]
+    mu = prm[L.P_MU]
+    mu_w = prm[L.P_MU_W]
+    r_w = prm[L.P_WALL_RADIUS]
+    limit = prm[L.P_OVERLAP_LIMIT]
+    friction = iprm[L.I_FRICTION] == 1
+    wall_friction = iprm[L.I_WALL_FRICTION] == 1
+    history = iprm[L.I_HISTORY] == 1
+    fields = iprm[L.I_FIELDS] == 1
+    disp_x = fs[L.F_DISP_X]
+    disp_y = fs[L.F_DISP_Y]
+    wvx = fs[L.F_WVEL_X]
+    wvy = fs[L.F_WVEL_Y]
+    worst = fs[L.F_MAX_OVERLAP]
+    status = L.RUNNING
+
+    for i in range(n):
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        torque[i] = 0.0
+    if fields:
+        normal_load[:n] = 0.0
+
+    for i in range(n):
+        xi_ = x[i, 0, 0]
+        yi_ = x[i, 0, 1]
+        ri = radius[i]
+        fxi = 0.0
+        fyi = 0.0
+        ti = 0.0
+        for k in range(pair_start[i], pair_start[i + 1]):
+            j = pair_j[k]
+            dx = xi_ - x[j, 0, 0]
+            dy = yi_ - x[j, 0, 1]
+            rj = radius[j]
+            reach = ri + rj
+            r2 = dx * dx + dy * dy
+            if r2 >= reach * reach:
+                if history:
+                    pair_xi[k, 0] = 0.0
+                    pair_xi[k, 1] = 0.0
+                continue
+            mi = mass[i]
+            mj = mass[j]
+            sx = 0.0
+            sy = 0.0
+            if history:
+                sx = pair_xi[k, 0]
+                sy = pair_xi[k, 1]
+            fx, fy, ncf, fn, overlap, sx, sy = contact_force(
+                dx, dy, r2,
+                (x[i, 1, 0] - x[j, 1, 0]) * inv_dt, (x[i, 1, 1] - x[j, 1, 1]) * inv_dt,
+                ri, rj, phi[i, 1] * inv_dt, phi[j, 1] * inv_dt, mi * mj / (mi + mj),
+                kn, kt, gamma_n, mu, sx, sy, dt, friction, history)
+            if history:
+                pair_xi[k, 0] = sx
+                pair_xi[k, 1] = sy
+            fxi += fx
+            fyi += fy
+            force[j, 0] -= fx
+            force[j, 1] -= fy
+            ti -= ri * ncf
+            torque[j] -= rj * ncf
+            if fields:
+                normal_load[i] += fn
+                normal_load[j] += fn
+            frac = overlap / (2.0 * min(ri, rj))
+            if frac > worst:
+                worst = frac
+                if frac > limit:
+                    status = L.ERR_OVERLAP
+        for k in range(wpair_start[i], wpair_start[i + 1]):
+            w = wpair_j[k]
+            dx = xi_ - (wall_base[w, 0] + disp_x)
+            dy = yi_ - (wall_base[w, 1] + disp_y)
+            reach = ri + r_w
+            r2 = dx * dx + dy * dy
+            if r2 >= reach * reach:
+                if history:
+                    wpair_xi[k, 0] = 0.0
+                    wpair_xi[k, 1] = 0.0
+                continue
+            sx = 0.0
+            sy = 0.0
+            if history:
+                sx = wpair_xi[k, 0]
+                sy = wpair_xi[k, 1]
+            fx, fy, ncf, fn, overlap, sx, sy = contact_force(
+                dx, dy, r2, x[i, 1, 0] * inv_dt - wvx, x[i, 1, 1] * inv_dt - wvy,
+                ri, r_w, phi[i, 1] * inv_dt, 0.0, mass[i],
+                kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history)
+            if history:
+                wpair_xi[k, 0] = sx
+                wpair_xi[k, 1] = sy
+            fxi += fx
+            fyi += fy
+            ti -= ri * ncf
+            if fields:
+                normal_load[i] += fn
+            frac = overlap / (2.0 * min(ri, r_w))
+            if frac > worst:
+                worst = frac
+                if frac > limit:
+                    status = L.ERR_OVERLAP
+        force[i, 0] += fxi
+        force[i, 1] += fyi
+        torque[i] += ti
+    fs[L.F_MAX_OVERLAP] = worst
+    return status
+
+
+@njit(cache=True, inline="always")
+def _wall_motion(prm, iprm, fs, ist, t):
+    """Set the walls' shake displacement (m) and velocity (m/s) at time t."""
+    if ist[L.S_PHASE] == L.SHAKING and iprm[L.I_LID] == 0:
+        period = prm[L.P_SHAKE_PERIOD]
+        w = 2.0 * math.pi / period
+        s = t - fs[L.F_SHAKE_START]
+        a = prm[L.P_SHAKE_AMPLITUDE] * math.sin(w * s)
+        v = prm[L.P_SHAKE_AMPLITUDE] * w * math.cos(w * s)
+        fs[L.F_DISP_X] = a * prm[L.P_SHAKE_DX]
+        fs[L.F_DISP_Y] = a * prm[L.P_SHAKE_DY]
+        fs[L.F_WVEL_X] = v * prm[L.P_SHAKE_DX]
+        fs[L.F_WVEL_Y] = v * prm[L.P_SHAKE_DY]
+    else:
+        fs[L.F_DISP_X] = 0.0
+        fs[L.F_DISP_Y] = 0.0
+        fs[L.F_WVEL_X] = 0.0
+        fs[L.F_WVEL_Y] = 0.0
+
+
+@njit(cache=True)
+def _close_field_window(field_acc, field_stats, ist):
+    """Fold one window's cell averages into the running mean and variance sums."""
+    for c in range(field_acc.shape[0]):
+        count = field_acc[c, 0]
+        if count > 0:
+            field_stats[c, 0] += 1.0
+            for q in range(4):
+                m = field_acc[c, 1 + q] / count
+                field_stats[c, 1 + q] += m
+                field_stats[c, 5 + q] += m * m
+        for q in range(5):
+            field_acc[c, q] = 0.0
+    ist[L.S_N_WINDOWS] += 1
+
+
+@njit(cache=True)
+def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f, jam_i,
+             shake_log):
+    """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status."""
+    if region_count > 0:
+        fs[L.F_LAST_OCCUPIED] = t
+    phase = ist[L.S_PHASE]
+    check_time = prm[L.P_CHECK_TIME]
+    if phase == L.FLOWING:
+        if t - fs[L.F_LAST_OCCUPIED] >= check_time:
+            jam_start = fs[L.F_LAST_OCCUPIED]
+            if above_count == 0:
+                # Nothing rests over the opening: no arch holds the flow back, the grains left
+                # cannot reach the outlet (e.g. the remnants on a flat floor).
+                fs[L.F_FINAL_FLOW] = jam_start - fs[L.F_FLOW_START]
+                return L.STALLED
+            k = ist[L.S_N_JAMS]
+            jam_f[k, 0] = jam_start
+            jam_f[k, 1] = t
+            jam_f[k, 2] = jam_start - fs[L.F_FLOW_START]
+            jam_i[k, 0] = 0
+            jam_i[k, 1] = in_hopper
+            ist[L.S_N_JAMS] = k + 1
+            fs[L.F_FINAL_FLOW] = 0.0
+            if iprm[L.I_SHAKING] == 0:
+                return L.JAMMED
+            ist[L.S_PHASE] = L.SHAKING
+            ist[L.S_SHAKES_THIS] = 1
+            fs[L.F_SHAKE_START] = t
+            shake_log[ist[L.S_N_SHAKES]] = t
+            ist[L.S_N_SHAKES] += 1
+    elif phase == L.SHAKING:
+        if t - fs[L.F_SHAKE_START] >= prm[L.P_SHAKE_PERIOD] - 0.5 * prm[L.P_DT]:
+            fs[L.F_SHAKING_TIME] += t - fs[L.F_SHAKE_START]
+            ist[L.S_PHASE] = L.CHECKING
+            fs[L.F_CHECK_START] = t
+    else:  # CHECKING: did the shake restart the flow?
+        k = ist[L.S_N_JAMS] - 1
+        if region_count > 0:
+            jam_i[k, 0] = ist[L.S_SHAKES_THIS]
+            ist[L.S_PHASE] = L.FLOWING
+            fs[L.F_FLOW_START] = fs[L.F_CHECK_START]
+        elif t - fs[L.F_CHECK_START] >= check_time:
+            if ist[L.S_SHAKES_THIS] >= iprm[L.I_MAX_SHAKES]:
+                jam_i[k, 0] = ist[L.S_SHAKES_THIS]
+                return L.UNJAMMABLE
+            ist[L.S_SHAKES_THIS] += 1
+            ist[L.S_PHASE] = L.SHAKING
+            fs[L.F_SHAKE_START] = t
+            shake_log[ist[L.S_N_SHAKES]] = t
+            ist[L.S_N_SHAKES] += 1
+    return L.RUNNING
+
+
+@njit(cache=True)
+def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop):
+    """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    force, torque, normal_load = scratch
+    jam_f, jam_i, shake_log, samples, exit_time = logs
+    field_acc, field_stats = field_arrays
+    dt = prm[L.P_DT]
+    inv_dt = 1.0 / dt
+    half_dt2 = 0.5 * dt * dt
+    gravity = prm[L.P_GRAVITY]
+    gear = iprm[L.I_INTEGRATOR] == L.GEAR4
+    lid = iprm[L.I_LID] == 1
+    monitor = iprm[L.I_JAM] == 1 and not lid
+    fields = iprm[L.I_FIELDS] == 1 and not lid
+    half_skin2 = (0.5 * prm[L.P_SKIN]) ** 2
+    half_outlet = prm[L.P_HALF_OUTLET]
+    region_depth = prm[L.P_REGION_DEPTH]
+    arch_height = prm[L.P_ARCH_HEIGHT]
+    exit_y = prm[L.P_EXIT_Y]
+    side_x = prm[L.P_SIDE_X]
+    top_y = prm[L.P_TOP_Y]
+    fcell_inv = 1.0 / prm[L.P_FIELD_CELL]
+    fx_lo = prm[L.P_FIELD_X_LO]
+    fy_lo = prm[L.P_FIELD_Y_LO]
+    fnx = iprm[L.I_FIELD_NX]
+    fny = iprm[L.I_FIELD_NY]
+
+    while ist[L.S_STEP] < step_stop:
+        # Room for one more log entry of each kind, asked for before the state changes.
+        if not lid:
+            if (ist[L.S_N_JAMS] >= jam_f.shape[0] or ist[L.S_N_SHAKES] >= shake_log.shape[0]
+                    or ist[L.S_N_SAMPLES] >= samples.shape[0]):
+                return L.ERR_LOG_OVERFLOW
+        t = (ist[L.S_STEP] + 1) * dt
+        _wall_motion(prm, iprm, fs, ist, t)
+
+        n = ist[L.S_N]
+        moved2 = 0.0
+        for i in range(n):
+            if alive[i]:
+                if gear:
+                    gear_predict(x, phi, i)
+                else:
+                    verlet_predict(x, phi, i)
+                ddx = x[i, 0, 0] - x_build[i, 0]
+                ddy = x[i, 0, 1] - x_build[i, 1]
+                d2 = ddx * ddx + ddy * ddy
+                if d2 > moved2:
+                    moved2 = d2
+        wall_shift = math.hypot(fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X],
+                                fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y])
+        # A pair can come into contact only after the two together have moved a full skin.
+        if ist[L.S_NEED_REBUILD] == 1 or (math.sqrt(moved2) + wall_shift) ** 2 > half_skin2:
+            status = rebuild(grains, pairs, walls, prm, iprm, fs, ist)
+            if status != L.RUNNING:
+                return status
+            n = ist[L.S_N]
+
+        status = compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist)
+        if status != L.RUNNING:
+            return status
+
+        region_count = 0
+        above_count = 0
+        in_hopper = 0
+        n_alive = 0
+        disp_x = fs[L.F_DISP_X]
+        disp_y = fs[L.F_DISP_Y]
+        for i in range(n):
+            if not alive[i]:
+                continue
+            ax = force[i, 0] * inv_mass[i]
+            ay = force[i, 1] * inv_mass[i] - gravity
+            alpha = torque[i] * inv_inertia[i]
+            if gear:
+                gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
+            else:
+                verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
+            px = x[i, 0, 0]
+            py = x[i, 0, 1]
+            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(phi[i, 1])):
+                return L.ERR_NONFINITE
+            qx = px - disp_x
+            qy = py - disp_y
+            if abs(qx) > side_x or qy > top_y:
+                return L.ERR_ESCAPE
+            if not lid and qy < exit_y:
+                exit_time[grain_id[i]] = t
+                alive[i] = 0
+                for k in range(5):
+                    x[i, k, 0] = 0.0
+                    x[i, k, 1] = 0.0
+                    phi[i, k] = 0.0
+                x[i, 0, 0] = PARK_X + grain_id[i]
+                x_build[i, 0] = x[i, 0, 0]
+                x_build[i, 1] = 0.0
+                ist[L.S_N_EXITED] += 1
+                fs[L.F_LAST_EXIT] = t
+                continue
+            n_alive += 1
+            if monitor:
+                if abs(qx) < half_outlet:
+                    if qy < 0.0:
+                        if qy > -region_depth:
+                            region_count += 1
+                    elif qy < arch_height:
+                        above_count += 1
+                if qy >= 0.0:
+                    in_hopper += 1
+            if fields:
+                cx = int(math.floor((qx - fx_lo) * fcell_inv))
+                cy = int(math.floor((qy - fy_lo) * fcell_inv))
+                if 0 <= cx < fnx and 0 <= cy < fny:
+                    c = cy * fnx + cx
+                    vx = x[i, 1, 0] * inv_dt
+                    vy = x[i, 1, 1] * inv_dt
+                    field_acc[c, 0] += 1.0
+                    field_acc[c, 1] += math.sqrt(vx * vx + vy * vy)
+                    field_acc[c, 2] += vx
+                    field_acc[c, 3] += vy
+                    field_acc[c, 4] += normal_load[i] / (mass[i] * gravity)
+
+        ist[L.S_STEP] += 1
+        ist[L.S_N_ALIVE] = n_alive
+        ist[L.S_GRAIN_STEPS] += n_alive
+        if lid:
+            continue
+        if t >= fs[L.F_NEXT_SAMPLE] - 0.5 * dt:
+            samples[ist[L.S_N_SAMPLES]] = n_alive
+            ist[L.S_N_SAMPLES] += 1
+            fs[L.F_NEXT_SAMPLE] += prm[L.P_SAMPLE_INTERVAL]
+        if fields and t >= fs[L.F_NEXT_WINDOW] - 0.5 * dt:
+            _close_field_window(field_acc, field_stats, ist)
+            fs[L.F_NEXT_WINDOW] += prm[L.P_FIELD_WINDOW]
+        if n_alive == 0:
+            if ist[L.S_PHASE] == L.FLOWING:
+                end = fs[L.F_LAST_OCCUPIED] if monitor else t
+                fs[L.F_FINAL_FLOW] = max(end, fs[L.F_FLOW_START]) - fs[L.F_FLOW_START]
+            fs[L.F_END_TIME] = t
+            return L.EMPTY
+        if monitor:
+            status = _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist,
+                              jam_f, jam_i, shake_log)
+            if status != L.RUNNING:
+                fs[L.F_END_TIME] = t
+                return status
+    return L.CHUNK_DONE

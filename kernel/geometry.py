@@ -1,0 +1,139 @@
+"""Hopper geometry: wall particles, the removable lid, the initial lattice, the outline.
+
+Coordinates (m): x horizontal with the outlet centred at x = 0; y vertical with the centres of
+the outlet's rim particles at y = 0. The right inclined wall's particle centres lie on the line
+through (D/2 + r_w, 0) at angle θ, so the horizontal clear gap between the two rim particles is
+exactly D; the side walls' centres lie at x = ±(W/2 + r_w), so the clear width is W (MODEL.md:
+W and D are measured between wall-particle surfaces).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+LATTICE_PITCH = 1.1
+"""Pitch of the initial square lattice, in large diameters: grains start apart, not touching."""
+LATTICE_JITTER = 0.04
+"""Random displacement of each lattice site (uniform, ± this many large diameters)."""
+WALL_MARGIN = 6.0
+"""Side walls rise this many large diameters above the top of the initial fill."""
+
+
+@dataclass(frozen=True)
+class Hopper:
+    """The walls of one scene. Arrays are in m.
+
+    Attributes
+    ----------
+    wall_position : [n_wall, 2] centres of the immobile wall particles, lid included.
+    is_lid : [n_wall] bool, the particles of the removable lid across the outlet.
+    incline_top : height of the top of the inclined walls (centre line), m.
+    wall_top : height of the top of the side walls, m.
+    """
+
+    wall_position: np.ndarray
+    is_lid: np.ndarray
+    incline_top: float
+    wall_top: float
+
+
+def _row(start, end, spacing: float) -> np.ndarray:
+    """Particle centres from start to end inclusive, evenly spaced at no more than spacing."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    length = float(np.hypot(*(end - start)))
+    n = max(1, math.ceil(length / spacing - 1e-9)) + 1
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return start + s * (end - start)
+
+
+def incline_top(scene: Scene) -> float:
+    theta = math.radians(scene.wall_angle)
+    half_run = 0.5 * (scene.hopper_width - scene.outlet_width)
+    return half_run * math.tan(theta)
+
+
+def build_hopper(scene: Scene, fill_top: float) -> Hopper:
+    """Wall particles of the hopper whose side walls hold a fill reaching ``fill_top`` (m)."""
+    r_w = 0.5 * scene.wall_particle_diameter
+    spacing = scene.wall_particle_spacing * scene.wall_particle_diameter
+    half_outlet = 0.5 * scene.outlet_width
+    x_side = 0.5 * scene.hopper_width + r_w
+    y_incline = incline_top(scene)
+    wall_top = fill_top + WALL_MARGIN * scene.large_diameter
+
+    right_incline = _row((half_outlet + r_w, 0.0), (x_side, y_incline), spacing)
+    right_side = _row((x_side, y_incline), (x_side, wall_top), spacing)[1:]
+    right = np.vstack([right_incline, right_side])
+    left = right * np.array([-1.0, 1.0])
+    lid = _row((-half_outlet - r_w, 0.0), (half_outlet + r_w, 0.0), spacing)[1:-1]
+    position = np.vstack([right, left, lid])
+    is_lid = np.zeros(len(position), dtype=bool)
+    is_lid[len(right) + len(left):] = True
+    return Hopper(position, is_lid, y_incline, wall_top)
+
+
+def lattice_sites(scene: Scene, n_sites: int) -> np.ndarray:
+    """The first ``n_sites`` sites of a square lattice filling the hopper from the bottom up:
+    every site's disk of diameter d_l stays clear of the walls and the lid. [n_sites, 2], m."""
+    pitch = LATTICE_PITCH * scene.large_diameter
+    clearance = 0.5 * scene.wall_particle_diameter + 0.5 * pitch
+    theta = math.radians(scene.wall_angle)
+    half_outlet = 0.5 * scene.outlet_width
+    r_w = 0.5 * scene.wall_particle_diameter
+    inward = np.array([-math.sin(theta), math.cos(theta)])
+    corner = np.array([half_outlet + r_w, 0.0])
+    x_max = 0.5 * scene.hopper_width - 0.5 * pitch
+    n_columns = int(math.floor(2 * x_max / pitch)) + 1
+    if n_columns < 1:
+        raise ValueError("hopper_width is narrower than one lattice pitch")
+    xs = (np.arange(n_columns) - 0.5 * (n_columns - 1)) * pitch
+    sites = []
+    y = clearance
+    count = 0
+    while count < n_sites:
+        p = np.column_stack([np.abs(xs), np.full_like(xs, y)])
+        clear_of_incline = (p - corner) @ inward >= clearance
+        row = np.column_stack([xs[clear_of_incline], np.full(clear_of_incline.sum(), y)])
+        sites.append(row)
+        count += len(row)
+        y += pitch
+    return np.vstack(sites)[:n_sites]
+
+
+def initial_grains(scene: Scene, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Grain centres [n, 2] (m) and diameters [n] (m) of the initial lattice, drawn with rng."""
+    n = scene.n_grains
+    sites = lattice_sites(scene, n)
+    diameter = np.where(rng.random(n) < scene.small_fraction,
+                        scene.small_diameter, scene.large_diameter)
+    jitter = LATTICE_JITTER * scene.large_diameter
+    position = sites + rng.uniform(-jitter, jitter, size=sites.shape)
+    return position, diameter
+
+
+def hopper_outline(scene: Scene, height: float | None = None) -> list[np.ndarray]:
+    """The wall surfaces the grains touch, as two polylines [k, 2] (m), for drawing.
+
+    Each runs from the top of a side wall down the inclined wall to the outlet rim (the inner
+    edge of the rim particle). ``height`` is the top of the side walls drawn (default: the
+    incline top plus a quarter of the hopper width).
+    """
+    r_w = 0.5 * scene.wall_particle_diameter
+    theta = math.radians(scene.wall_angle)
+    half_w = 0.5 * scene.hopper_width
+    half_d = 0.5 * scene.outlet_width
+    along = np.array([math.cos(theta), math.sin(theta)])
+    inward = np.array([-math.sin(theta), math.cos(theta)])
+    rim_centre = np.array([half_d + r_w, 0.0])
+    surface_start = rim_centre + r_w * inward
+    s_side = (half_w - surface_start[0]) / along[0]
+    corner = surface_start + s_side * along
+    top = height if height is not None else corner[1] + 0.25 * scene.hopper_width
+    right = np.array([[half_w, max(top, corner[1])], corner, surface_start, [half_d, 0.0]])
+    left = right * np.array([-1.0, 1.0])
+    return [right, left]

@@ -1,0 +1,81 @@
+"""Time integrators on scaled derivatives, per grain.
+
+Positions are stored as scaled Taylor derivatives ``x[i, k] = Δt^k/k! · d^k r/dt^k`` for
+k = 0..4 ([n, 5, 2]); rotation angles likewise (``phi[i, k]``, [n, 5]). Both integrators use the
+same storage, so velocities are always ``x[i, 1]/Δt`` and accelerations ``2 x[i, 2]/Δt²``.
+
+- "gear4": Gear predictor–corrector for second-order equations with derivatives up to the 4th
+  (five values). Corrector coefficients (19/90, 3/4, 1, 1/2, 1/12), the set Gear recommends
+  when forces depend on velocity (Allen & Tildesley, Computer Simulation of Liquids, App. E;
+  19/120 replaces 19/90 for velocity-independent forces). Slots 3 and 4 are only used here.
+- "verlet": velocity Verlet; the damping forces see the half-step velocity v(t + Δt/2), as in
+  LAMMPS's granular pair styles.
+"""
+
+from numba import njit
+
+GEAR_C0 = 19.0 / 90.0
+GEAR_C1 = 3.0 / 4.0
+GEAR_C3 = 1.0 / 2.0
+GEAR_C4 = 1.0 / 12.0
+
+
+@njit(cache=True, inline="always")
+def gear_predict(x, phi, i):
+    """Taylor-predict grain i one step ahead (Pascal's triangle on scaled derivatives)."""
+    for d in range(2):
+        x0, x1, x2, x3, x4 = x[i, 0, d], x[i, 1, d], x[i, 2, d], x[i, 3, d], x[i, 4, d]
+        x[i, 0, d] = x0 + x1 + x2 + x3 + x4
+        x[i, 1, d] = x1 + 2.0 * x2 + 3.0 * x3 + 4.0 * x4
+        x[i, 2, d] = x2 + 3.0 * x3 + 6.0 * x4
+        x[i, 3, d] = x3 + 4.0 * x4
+    p0, p1, p2, p3, p4 = phi[i, 0], phi[i, 1], phi[i, 2], phi[i, 3], phi[i, 4]
+    phi[i, 0] = p0 + p1 + p2 + p3 + p4
+    phi[i, 1] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
+    phi[i, 2] = p2 + 3.0 * p3 + 6.0 * p4
+    phi[i, 3] = p3 + 4.0 * p4
+
+
+@njit(cache=True, inline="always")
+def gear_correct(x, phi, i, ax, ay, alpha, half_dt2):
+    """Correct grain i with the accelerations found at the predicted state (m/s², rad/s²)."""
+    c = ax * half_dt2 - x[i, 2, 0]
+    x[i, 0, 0] += GEAR_C0 * c
+    x[i, 1, 0] += GEAR_C1 * c
+    x[i, 2, 0] += c
+    x[i, 3, 0] += GEAR_C3 * c
+    x[i, 4, 0] += GEAR_C4 * c
+    c = ay * half_dt2 - x[i, 2, 1]
+    x[i, 0, 1] += GEAR_C0 * c
+    x[i, 1, 1] += GEAR_C1 * c
+    x[i, 2, 1] += c
+    x[i, 3, 1] += GEAR_C3 * c
+    x[i, 4, 1] += GEAR_C4 * c
+    c = alpha * half_dt2 - phi[i, 2]
+    phi[i, 0] += GEAR_C0 * c
+    phi[i, 1] += GEAR_C1 * c
+    phi[i, 2] += c
+    phi[i, 3] += GEAR_C3 * c
+    phi[i, 4] += GEAR_C4 * c
+
+
+@njit(cache=True, inline="always")
+def verlet_predict(x, phi, i):
+    """Half kick with the old acceleration, then drift: x1 = Δt·v(t + Δt/2)."""
+    x[i, 1, 0] += x[i, 2, 0]
+    x[i, 1, 1] += x[i, 2, 1]
+    x[i, 0, 0] += x[i, 1, 0]
+    x[i, 0, 1] += x[i, 1, 1]
+    phi[i, 1] += phi[i, 2]
+    phi[i, 0] += phi[i, 1]
+
+
+@njit(cache=True, inline="always")
+def verlet_correct(x, phi, i, ax, ay, alpha, half_dt2):
+    """Second half kick with the new acceleration."""
+    x[i, 2, 0] = ax * half_dt2
+    x[i, 2, 1] = ay * half_dt2
+    x[i, 1, 0] += x[i, 2, 0]
+    x[i, 1, 1] += x[i, 2, 1]
+    phi[i, 2] = alpha * half_dt2
+    phi[i, 1] += phi[i, 2]

@@ -1,0 +1,128 @@
+"""Named slots of the small arrays that carry parameters and scalar state into the kernels.
+
+Compiled kernels take a float64 parameter vector ``prm``, an int64 parameter vector ``iprm``,
+and scalar state vectors ``fs`` (float64) and ``ist`` (int64); these constants name their slots,
+so the Python side and the kernels agree on one table. Keeping scalars in arrays lets a kernel
+update them in place and lets a checkpoint save them verbatim.
+"""
+
+# --- prm: float parameters (SI) -------------------------------------------------------------
+P_DT = 0
+P_KN = 1            # normal stiffness, N/m
+P_KT = 2            # tangential stiffness, N/m
+P_GAMMA_N = 3       # grain-grain normal damping rate, 1/s
+P_GAMMA_W = 4       # grain-wall normal damping rate, 1/s
+P_MU = 5
+P_MU_W = 6
+P_GRAVITY = 7       # m/s², acting along −y
+P_SKIN = 8          # Verlet skin, m
+P_WALL_RADIUS = 9
+P_HALF_OUTLET = 10  # D/2, m
+P_REGION_DEPTH = 11  # 2 d_l, m
+P_CHECK_TIME = 12
+P_EXIT_Y = 13
+P_X_LO = 14         # grain cell grid origin and extent (m)
+P_Y_LO = 15
+P_X_HI = 16
+P_Y_HI = 17
+P_CELL = 18         # grain cell size, m
+P_WCELL = 19        # wall cell size, m
+P_OVERLAP_LIMIT = 20
+P_SHAKE_AMPLITUDE = 21
+P_SHAKE_PERIOD = 22
+P_SHAKE_DX = 23     # unit direction of the shake
+P_SHAKE_DY = 24
+P_SAMPLE_INTERVAL = 25
+P_FIELD_WINDOW = 26
+P_FIELD_CELL = 27
+P_FIELD_X_LO = 28
+P_FIELD_Y_LO = 29
+P_ARCH_HEIGHT = 30  # grains above the outlet within this height can still flow, m
+P_SIDE_X = 31       # |x| beyond this (side-wall centre line) is an escape, m
+P_TOP_Y = 32        # y above this is an escape, m
+N_PRM = 33
+
+# --- iprm: integer parameters ----------------------------------------------------------------
+I_INTEGRATOR = 0    # 0 gear4, 1 verlet
+I_FRICTION = 1      # 1: tangential forces between grains
+I_WALL_FRICTION = 2
+I_HISTORY = 3       # 1: tangential springs (k_t > 0)
+I_JAM = 4           # 1: jam monitoring
+I_SHAKING = 5
+I_FIELDS = 6
+I_MAX_SHAKES = 7
+I_NCX = 8           # grain cell grid
+I_NCY = 9
+I_WNCX = 10         # wall cell grid
+I_WNCY = 11
+I_FIELD_NX = 12
+I_FIELD_NY = 13
+I_LID = 14          # 1: lid closed (settling): no exits, no monitor
+N_IPRM = 15
+
+GEAR4 = 0
+VERLET = 1
+
+# --- fs: float scalar state --------------------------------------------------------------------
+F_LAST_OCCUPIED = 0   # last time a grain was in the monitor region, s
+F_FLOW_START = 1      # start of the current flowing interval, s
+F_SHAKE_START = 2
+F_CHECK_START = 3
+F_SHAKING_TIME = 4
+F_NEXT_SAMPLE = 5
+F_NEXT_WINDOW = 6
+F_MAX_OVERLAP = 7     # largest overlap / smaller diameter seen
+F_DISP_X = 8          # current shake displacement of the walls, m
+F_DISP_Y = 9
+F_WVEL_X = 10         # current wall velocity, m/s
+F_WVEL_Y = 11
+F_DISP_BUILD_X = 12   # wall displacement at the last neighbour build
+F_DISP_BUILD_Y = 13
+F_FINAL_FLOW = 14     # censored final flowing interval, s
+F_END_TIME = 15
+F_LAST_EXIT = 16      # time of the most recent exit, s
+N_FS = 17
+
+# --- ist: integer scalar state -----------------------------------------------------------------
+S_STEP = 0          # steps since the phase began (time = step · Δt)
+S_N = 1             # grains held in the arrays (alive ones first after a rebuild)
+S_N_ALIVE = 2
+S_STATUS = 3
+S_PHASE = 4         # monitor phase
+S_N_JAMS = 5
+S_N_SHAKES = 6      # shakes logged
+S_SHAKES_THIS = 7   # shakes spent on the current jam
+S_N_SAMPLES = 8
+S_N_PAIRS = 9
+S_N_WPAIRS = 10
+S_REBUILDS = 11
+S_GRAIN_STEPS = 12
+S_NEED_REBUILD = 13
+S_N_WALLS = 14
+S_N_WINDOWS = 15
+S_N_EXITED = 16
+N_IST = 17
+
+# monitor phases
+FLOWING = 0
+SHAKING = 1
+CHECKING = 2
+
+# statuses returned by the kernels
+RUNNING = 0
+CHUNK_DONE = 1
+EMPTY = 2
+UNJAMMABLE = 3
+STALLED = 4
+JAMMED = 5
+TIME_LIMIT = 6
+ERR_NONFINITE = 10
+ERR_OVERLAP = 11
+ERR_ESCAPE = 12
+ERR_PAIR_OVERFLOW = 13
+ERR_LOG_OVERFLOW = 14
+
+FINISHED = {EMPTY: "empty", UNJAMMABLE: "unjammable", STALLED: "stalled", JAMMED: "jammed",
+            TIME_LIMIT: "time_limit"}
+ERRORS = {ERR_NONFINITE: "non-finite", ERR_OVERLAP: "overlap", ERR_ESCAPE: "escape",
+          ERR_PAIR_OVERFLOW: "buffer-overflow", ERR_LOG_OVERFLOW: "log-overflow"}

@@ -1,0 +1,229 @@
+"""O(N) neighbour search: a cell grid, Verlet lists with a skin, and tangential-spring transfer.
+
+Every rebuild also sorts the grains by cell (so that neighbours sit close in memory) and drops
+grains that have left the system. Pair lists are CSR: the pairs of grain i are entries
+``start[i]:start[i+1]``; grain–grain pairs hold j > i. The tangential springs of pairs that were
+in contact are carried over to the new lists by grain identity, so a rebuild never changes the
+forces.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import layout as L
+
+
+@njit(cache=True)
+def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
+    """Sort the wall particles (hopper frame, [n_wall, 2], m) into the wall cell grid."""
+    ncx = iprm[L.I_WNCX]
+    ncy = iprm[L.I_WNCY]
+    inv = 1.0 / prm[L.P_WCELL]
+    n_wall = wall_base.shape[0]
+    cell = np.empty(n_wall, np.int64)
+    wall_cell_start[:] = 0
+    for w in range(n_wall):
+        cx = min(max(int((wall_base[w, 0] - prm[L.P_X_LO]) * inv), 0), ncx - 1)
+        cy = min(max(int((wall_base[w, 1] - prm[L.P_Y_LO]) * inv), 0), ncy - 1)
+        cell[w] = cy * ncx + cx
+        wall_cell_start[cell[w] + 1] += 1
+    for c in range(ncx * ncy):
+        wall_cell_start[c + 1] += wall_cell_start[c]
+    fill = wall_cell_start[:-1].copy()
+    for w in range(n_wall):
+        wall_order[fill[cell[w]]] = w
+        fill[cell[w]] += 1
+
+
+@njit(cache=True)
+def _permute_rows(a, perm, n):
+    tmp = a[perm[:n]].copy()
+    a[:n] = tmp
+
+
+@njit(cache=True)
+def _find(start, partner, row, target):
+    for k in range(start[row], start[row + 1]):
+        if partner[k] == target:
+            return k
+    return -1
+
+
+@njit(cache=True)
+def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
+    """Compact, sort and re-list. Returns a status (RUNNING, or ERR_PAIR_OVERFLOW)."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
+    wall_base, wall_cell_start, wall_order = walls
+    n_old = ist[L.S_N]
+    ncx = iprm[L.I_NCX]
+    ncy = iprm[L.I_NCY]
+    inv_cell = 1.0 / prm[L.P_CELL]
+    x_lo = prm[L.P_X_LO]
+    y_lo = prm[L.P_Y_LO]
+    skin = prm[L.P_SKIN]
+    history = iprm[L.I_HISTORY] == 1
+    n_cells = ncx * ncy
+
+    # Counting sort of the live grains by cell.
+    cell = np.empty(n_old, np.int64)
+    count = np.zeros(n_cells + 1, np.int64)
+    for i in range(n_old):
+        if alive[i]:
+            cx = min(max(int((x[i, 0, 0] - x_lo) * inv_cell), 0), ncx - 1)
+            cy = min(max(int((x[i, 0, 1] - y_lo) * inv_cell), 0), ncy - 1)
+            cell[i] = cy * ncx + cx
+            count[cell[i] + 1] += 1
+    for c in range(n_cells):
+        count[c + 1] += count[c]
+    cell_start = count.copy()
+    fill = count[:-1].copy()
+    perm = np.empty(n_old, np.int64)
+    new_of_old = np.full(n_old, -1, np.int64)
+    for i in range(n_old):
+        if alive[i]:
+            k = fill[cell[i]]
+            perm[k] = i
+            new_of_old[i] = k
+            fill[cell[i]] += 1
+    n = cell_start[n_cells]
+
+    # Keep the old lists for the spring transfer, then reorder the grains.
+    has_springs = history and (iprm[L.I_FRICTION] == 1 or iprm[L.I_WALL_FRICTION] == 1)
+    n_keep = ist[L.S_N_PAIRS] if has_springs else 0
+    n_wkeep = ist[L.S_N_WPAIRS] if has_springs else 0
+    old_start = pair_start[: n_old + 1].copy()
+    old_j = pair_j[:n_keep].copy()
+    old_xi = pair_xi[:n_keep].copy()
+    old_wstart = wpair_start[: n_old + 1].copy()
+    old_wj = wpair_j[:n_wkeep].copy()
+    old_wxi = wpair_xi[:n_wkeep].copy()
+    _permute_rows(x, perm, n)
+    _permute_rows(phi, perm, n)
+    _permute_rows(radius, perm, n)
+    _permute_rows(mass, perm, n)
+    _permute_rows(inv_mass, perm, n)
+    _permute_rows(inv_inertia, perm, n)
+    _permute_rows(grain_id, perm, n)
+    alive[:n] = 1
+    alive[n:n_old] = 0
+    ist[L.S_N] = n
+
+    # Grain–grain pairs within r_i + r_j + skin, j > i (sorted by cell, so scan j from i + 1
+    # in the own cell and in the cells after it).
+    cap = pair_j.shape[0]
+    n_pairs = 0
+    for i in range(n):
+        pair_start[i] = n_pairs
+        xi = x[i, 0, 0]
+        yi = x[i, 0, 1]
+        ri = radius[i]
+        cx = min(max(int((xi - x_lo) * inv_cell), 0), ncx - 1)
+        cy = min(max(int((yi - y_lo) * inv_cell), 0), ncy - 1)
+        for oy in range(-1, 2):
+            ny_ = cy + oy
+            if ny_ < 0 or ny_ >= ncy:
+                continue
+            for ox in range(-1, 2):
+                nx_ = cx + ox
+                if nx_ < 0 or nx_ >= ncx:
+                    continue
+                c = ny_ * ncx + nx_
+                lo = cell_start[c]
+                if lo <= i:
+                    lo = i + 1
+                for j in range(lo, cell_start[c + 1]):
+                    dx = xi - x[j, 0, 0]
+                    dy = yi - x[j, 0, 1]
+                    reach = ri + radius[j] + skin
+                    if dx * dx + dy * dy < reach * reach:
+                        if n_pairs >= cap:
+                            return L.ERR_PAIR_OVERFLOW
+                        pair_j[n_pairs] = j
+                        n_pairs += 1
+    pair_start[n] = n_pairs
+    ist[L.S_N_PAIRS] = n_pairs
+
+    # Grain–wall pairs, searched in the hopper frame (the walls move rigidly when shaken).
+    wcap = wpair_j.shape[0]
+    wncx = iprm[L.I_WNCX]
+    wncy = iprm[L.I_WNCY]
+    inv_wcell = 1.0 / prm[L.P_WCELL]
+    r_w = prm[L.P_WALL_RADIUS]
+    disp_x = fs[L.F_DISP_X]
+    disp_y = fs[L.F_DISP_Y]
+    n_wpairs = 0
+    for i in range(n):
+        wpair_start[i] = n_wpairs
+        qx = x[i, 0, 0] - disp_x
+        qy = x[i, 0, 1] - disp_y
+        reach = radius[i] + r_w + skin
+        cx = int(math.floor((qx - x_lo) * inv_wcell))
+        cy = int(math.floor((qy - y_lo) * inv_wcell))
+        for oy in range(-1, 2):
+            ny_ = cy + oy
+            if ny_ < 0 or ny_ >= wncy:
+                continue
+            for ox in range(-1, 2):
+                nx_ = cx + ox
+                if nx_ < 0 or nx_ >= wncx:
+                    continue
+                c = ny_ * wncx + nx_
+                for k in range(wall_cell_start[c], wall_cell_start[c + 1]):
+                    w = wall_order[k]
+                    dx = qx - wall_base[w, 0]
+                    dy = qy - wall_base[w, 1]
+                    if dx * dx + dy * dy < reach * reach:
+                        if n_wpairs >= wcap:
+                            return L.ERR_PAIR_OVERFLOW
+                        wpair_j[n_wpairs] = w
+                        n_wpairs += 1
+    wpair_start[n] = n_wpairs
+    ist[L.S_N_WPAIRS] = n_wpairs
+
+    # Carry the springs of existing contacts over by identity. ξ belongs to the ordered pair
+    # (i, j) as the displacement of i relative to j, so it changes sign when the order flips.
+    if has_springs:
+        pair_xi[:n_pairs] = 0.0
+        for i_old in range(n_old):
+            a0 = new_of_old[i_old]
+            if a0 < 0:
+                continue
+            for k in range(old_start[i_old], old_start[i_old + 1]):
+                if old_xi[k, 0] == 0.0 and old_xi[k, 1] == 0.0:
+                    continue
+                b = new_of_old[old_j[k]]
+                if b < 0:
+                    continue
+                a = a0
+                sign = 1.0
+                if a > b:
+                    a, b = b, a
+                    sign = -1.0
+                kk = _find(pair_start, pair_j, a, b)
+                if kk >= 0:
+                    pair_xi[kk, 0] = sign * old_xi[k, 0]
+                    pair_xi[kk, 1] = sign * old_xi[k, 1]
+        wpair_xi[:n_wpairs] = 0.0
+        for i_old in range(n_old):
+            a = new_of_old[i_old]
+            if a < 0:
+                continue
+            for k in range(old_wstart[i_old], old_wstart[i_old + 1]):
+                if old_wxi[k, 0] == 0.0 and old_wxi[k, 1] == 0.0:
+                    continue
+                kk = _find(wpair_start, wpair_j, a, old_wj[k])
+                if kk >= 0:
+                    wpair_xi[kk, 0] = old_wxi[k, 0]
+                    wpair_xi[kk, 1] = old_wxi[k, 1]
+
+    for i in range(n):
+        x_build[i, 0] = x[i, 0, 0]
+        x_build[i, 1] = x[i, 0, 1]
+    fs[L.F_DISP_BUILD_X] = disp_x
+    fs[L.F_DISP_BUILD_Y] = disp_y
+    ist[L.S_REBUILDS] += 1
+    ist[L.S_NEED_REBUILD] = 0
+    return L.RUNNING

@@ -1,0 +1,483 @@
+"""One realization: settle with the outlet closed, open it, discharge in chunks, report.
+
+Plain Python around the compiled :func:`kernel.engine.advance`: it decides when to stop, turns
+status codes into results or :class:`KernelError`, grows logs on request, caches settled
+packings and writes checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import layout as L
+from . import state as S
+from .scene import GRAVITY, Scene
+
+PACKING_FORMAT = 1
+"""Bump when a change to the kernel changes settled packings, to invalidate cached ones."""
+SETTLE_CHECK_INTERVAL = 0.02
+"""Settling is checked for rest every this many simulated seconds."""
+
+# Scene parameters that only act after the outlet opens: they do not change a settled packing.
+_POST_OPENING = {"max_time", "jam_detection", "shaking", "shake_period", "shake_direction",
+                 "max_shakes", "sample_interval", "fields", "field_window", "field_cell_size",
+                 "restitution", "wall_restitution"}
+
+
+class KernelError(RuntimeError):
+    """The kernel stopped a realization because it became unstable or impossible.
+
+    ``cause`` is one of "non-finite", "overlap", "escape", "buffer-overflow", "settling".
+    """
+
+    def __init__(self, cause: str, message: str):
+        self.cause = cause
+        super().__init__(message)
+
+
+_FIXES = {
+    "non-finite": "raise steps_per_collision (smaller Δt) or check the material parameters",
+    "overlap": "raise steps_per_collision or collision_time (softer grains overlap more only "
+               "if Δt resolves the contact), or raise overlap_limit if large overlaps are "
+               "intended",
+    "escape": "check that the outlet and walls hold the grains (wall_particle_spacing ≤ 1 "
+              "keeps the walls closed) and raise steps_per_collision",
+    "buffer-overflow": "grains have collapsed into each other: raise steps_per_collision",
+}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What one realization measured (docs/ARCHITECTURE.md lists every field with units)."""
+
+    status: str
+    jam_time: np.ndarray
+    detection_time: np.ndarray
+    survival_time: np.ndarray
+    shakes: np.ndarray
+    jam_grains_remaining: np.ndarray
+    final_flow_time: float
+    shake_start: np.ndarray
+    exit_time: np.ndarray
+    grain_diameter: np.ndarray
+    sample_time: np.ndarray
+    grains_remaining: np.ndarray
+    empty_time: float
+    end_time: float
+    shaking_time: float
+    mass_flux: float
+    packing_fraction: float
+    bulk_density: float
+    n_steps: int
+    grain_steps: int
+    wall_time: float
+    settle_wall_time: float
+    grain_steps_per_second: float
+    max_overlap_fraction: float
+    time_step: float
+    hertz_collision_time: float
+    fields: dict | None
+
+    @property
+    def n_jams(self) -> int:
+        return len(self.jam_time)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+def _kernels():
+    # Imported here so that importing kernel (or campaign, analysis) compiles nothing.
+    from .engine import advance
+    from .neighbours import bin_walls
+
+    return advance, bin_walls
+
+
+def packing_key(scene: Scene, seed: int) -> str:
+    """Hash of everything that determines the settled packing."""
+    relevant = {k: v for k, v in scene.to_dict().items() if k not in _POST_OPENING}
+    # Settling uses min(e, SETTLE_RESTITUTION): only that value matters.
+    relevant["settle_restitution"] = min(scene.restitution, S.SETTLE_RESTITUTION)
+    relevant["settle_wall_restitution"] = min(scene.wall_restitution, S.SETTLE_RESTITUTION)
+    relevant["seed"] = int(seed)
+    relevant["format"] = PACKING_FORMAT
+    text = json.dumps(relevant, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("HOPPERFLOW_CACHE")
+    if env:
+        return Path(env)
+    return Path.home() / ".cache" / "hopperflow" / "packings"
+
+
+def estimate_cost(scene: Scene, grain_steps_per_second: float = 5.0e6) -> dict[str, float]:
+    """Rough cost of one realization, for planning and longest-first scheduling.
+
+    Settling is taken as the free-fall time of the initial fill plus 0.5 s; discharge as the
+    hopper's mass over a 2D Beverloo flux with C = 0.6, k = 1.5 (grains at area fraction
+    0.82), capped at max_time, plus 20 % for jams. Returns grain_steps, simulated_time (s) and
+    core_seconds at the given kernel rate.
+    """
+    d = scene.small_fraction * scene.small_diameter + (1 - scene.small_fraction) * scene.large_diameter
+    area = scene.n_grains * math.pi * d**2 / 4 / 0.82
+    fill_height = area / scene.hopper_width
+    settle = math.sqrt(2 * max(fill_height, d) / GRAVITY) + 0.5
+    opening = max(scene.outlet_width - 1.5 * d, 0.2 * d)
+    grains_per_second = 0.6 * (0.82 / (math.pi * d**2 / 4)) * math.sqrt(GRAVITY) * opening**1.5
+    discharge = min(1.2 * scene.n_grains / grains_per_second, scene.max_time)
+    steps = (settle + discharge) / scene.time_step
+    grain_steps = steps * scene.n_grains * 0.75
+    return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
+            "core_seconds": grain_steps / grain_steps_per_second}
+
+
+class Realization:
+    """One hopper realization of ``scene`` with random ``seed``.
+
+    Construction is cheap; :meth:`advance` settles the packing (or loads it from the cache)
+    and then discharges, a chunk of simulated time per call. See docs/ARCHITECTURE.md.
+    """
+
+    def __init__(self, scene: Scene, seed: int, *, packing_cache: str | Path | bool | None = None):
+        if not isinstance(scene, Scene):
+            raise TypeError("scene must be a kernel.Scene")
+        self.scene = scene
+        self.seed = int(seed)
+        if packing_cache is None or packing_cache is True:
+            self._cache_dir = default_cache_dir()
+        elif packing_cache is False:
+            self._cache_dir = None
+        else:
+            self._cache_dir = Path(packing_cache)
+        self._state: S.State | None = None
+        self.phase = "settling"
+        self.settle_time = 0.0
+        self.settle_wall_time = 0.0
+        self.wall_time = 0.0
+        self.status = "running"
+        self.packing_from_cache = False
+        self._packing_fraction = math.nan
+
+    # --- progress ---------------------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        return self.phase == "finished"
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the outlet opened (during settling: settling time), s."""
+        if self._state is None:
+            return 0.0
+        return float(self._state["ist"][L.S_STEP] * self.scene.time_step)
+
+    @property
+    def n_grains_left(self) -> int:
+        if self._state is None:
+            return self.scene.n_grains
+        return int(self._state["ist"][L.S_N_ALIVE])
+
+    @property
+    def grain_steps(self) -> int:
+        return 0 if self._state is None else int(self._state["ist"][L.S_GRAIN_STEPS])
+
+    # --- running ------------------------------------------------------------------------------
+    def advance(self, duration: float) -> bool:
+        """Simulate at most ``duration`` more seconds; return whether the run has finished."""
+        if self.finished:
+            return True
+        if self._state is None:
+            self._start()
+        if self.phase == "settling":
+            self._settle(duration)
+        else:
+            steps = max(1, int(round(duration / self.scene.time_step)))
+            self._flow(steps)
+        return self.finished
+
+    def run(self, chunk: float = 1.0, callback=None) -> RunResult:
+        """Advance to the end (calling ``callback(self)`` after each chunk) and return the
+        result."""
+        while not self.advance(chunk):
+            if callback is not None:
+                callback(self)
+        return self.result()
+
+    def _start(self) -> None:
+        cached = self._cache_path()
+        if cached is not None and cached.exists():
+            try:
+                st, attrs = S.load(cached)
+            except OSError:
+                st = None  # a damaged cache file is simply recomputed
+            if st is not None:
+                self._state = st
+                self.settle_time = float(attrs["settle_time"])
+                self.packing_from_cache = True
+                self._open()
+                return
+        self._state = S.new_state(self.scene, self.seed)
+        _, bin_walls = _kernels()
+        st = self._state
+        bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"], st["wall_order"])
+
+    def _cache_path(self) -> Path | None:
+        if self._cache_dir is None:
+            return None
+        return self._cache_dir / f"packing-{packing_key(self.scene, self.seed)}.h5"
+
+    def _settle(self, duration: float) -> None:
+        st = self._state
+        dt = self.scene.time_step
+        fill_top = float(st["x"][:, 0, 1].max())
+        min_settle = math.sqrt(2.0 * max(fill_top, 0.0) / GRAVITY) + 0.1
+        check_steps = max(1, int(round(SETTLE_CHECK_INTERVAL / dt)))
+        end = self.settle_time + duration
+        start_wall = time.perf_counter()
+        while self.settle_time < end - 0.5 * dt:
+            target = st["ist"][L.S_STEP] + check_steps
+            self._call_kernel(target)
+            self.settle_time = float(st["ist"][L.S_STEP] * dt)
+            n = st["ist"][L.S_N]
+            speed = np.sqrt((st["x"][:n, 1] ** 2).sum(axis=1)).max() / dt if n else 0.0
+            if self.settle_time >= min_settle and speed < self.scene.settle_speed:
+                self.settle_wall_time += time.perf_counter() - start_wall
+                self._finish_settling()
+                return
+            if self.settle_time > self.scene.max_settle_time:
+                raise KernelError(
+                    "settling",
+                    f"{self._name()}: the packing did not come to rest within max_settle_time = "
+                    f"{self.scene.max_settle_time} s (fastest grain {speed:.3g} m/s, "
+                    f"settle_speed = {self.scene.settle_speed} m/s); raise max_settle_time or "
+                    f"settle_speed")
+        self.settle_wall_time += time.perf_counter() - start_wall
+
+    def _finish_settling(self) -> None:
+        cached = self._cache_path()
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            S.save(self._state, cached, {"settle_time": self.settle_time,
+                                         "scene": json.dumps(self.scene.to_dict()),
+                                         "seed": self.seed})
+        self._open()
+
+    def _open(self) -> None:
+        st = self._state
+        self._packing_fraction = packing_fraction(st, self.scene)
+        S.open_outlet(st, self.scene)
+        _, bin_walls = _kernels()
+        bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"], st["wall_order"])
+        self.phase = "flowing"
+
+    def _flow(self, steps: int) -> None:
+        st = self._state
+        max_steps = int(round(self.scene.max_time / self.scene.time_step))
+        target = min(st["ist"][L.S_STEP] + steps, max_steps)
+        start_wall = time.perf_counter()
+        status = self._call_kernel(target)
+        self.wall_time += time.perf_counter() - start_wall
+        if status in L.FINISHED:
+            self._finish(L.FINISHED[status])
+        elif st["ist"][L.S_STEP] >= max_steps:
+            fs = st["fs"]
+            if st["ist"][L.S_PHASE] == L.FLOWING:
+                fs[L.F_FINAL_FLOW] = self.time - fs[L.F_FLOW_START]
+            else:
+                fs[L.F_FINAL_FLOW] = 0.0
+            fs[L.F_END_TIME] = self.time
+            self._finish("time_limit")
+
+    def _call_kernel(self, target_step: int) -> int:
+        advance, _ = _kernels()
+        st = self._state
+        while True:
+            status = advance(*st.tuples(), target_step)
+            if status == L.ERR_LOG_OVERFLOW:
+                ist = st["ist"]
+                if ist[L.S_N_JAMS] >= st["jam_f"].shape[0]:
+                    S.grow(st, "jam_f")
+                    S.grow(st, "jam_i")
+                if ist[L.S_N_SHAKES] >= st["shake_log"].shape[0]:
+                    S.grow(st, "shake_log")
+                if ist[L.S_N_SAMPLES] >= st["samples"].shape[0]:
+                    S.grow(st, "samples")
+                continue
+            if status in L.ERRORS:
+                cause = L.ERRORS[status]
+                raise KernelError(cause, f"{self._name()}: unstable ({cause}) at t = "
+                                  f"{self.time:.4g} s ({self.phase}); fix: {_FIXES[cause]}")
+            return status
+
+    def _finish(self, status: str) -> None:
+        self.status = status
+        self.phase = "finished"
+
+    def _name(self) -> str:
+        s = self.scene
+        return (f"scene (outlet_width={s.outlet_width:g} m, wall_angle={s.wall_angle:g}°, "
+                f"n_grains={s.n_grains}, seed={self.seed})")
+
+    # --- results ------------------------------------------------------------------------------
+    def result(self) -> RunResult:
+        if not self.finished:
+            raise RuntimeError("result() is available once the realization has finished")
+        st = self._state
+        scene = self.scene
+        ist, fs = st["ist"], st["fs"]
+        n_jams = int(ist[L.S_N_JAMS])
+        jam_f = st["jam_f"][:n_jams]
+        jam_i = st["jam_i"][:n_jams]
+        shake_start = st["shake_log"][: ist[L.S_N_SHAKES]].copy()
+        n_samples = int(ist[L.S_N_SAMPLES])
+        sample_time = np.arange(n_samples) * scene.sample_interval
+        end_time = float(fs[L.F_END_TIME])
+        shaking_time = float(fs[L.F_SHAKING_TIME])
+        if self.status == "unjammable" or (self.status == "time_limit"
+                                           and ist[L.S_PHASE] == L.SHAKING):
+            # The shake under way when the run ended counts as shaking time.
+            shaking_time += min(end_time - fs[L.F_SHAKE_START], scene.shake_period)
+        exit_time = st["exit_time"].copy()
+        empty_time = end_time - shaking_time if self.status == "empty" else math.nan
+        mass = scene.density * scene.thickness * np.pi * st["grain_diameter"] ** 2 / 4
+        blocked = _blocked_intervals(jam_f[:, 0], jam_i[:, 0], shake_start, scene.shake_period,
+                                     end_time)
+        n_steps = int(ist[L.S_STEP])
+        grain_steps = int(ist[L.S_GRAIN_STEPS])
+        return RunResult(
+            status=self.status,
+            jam_time=jam_f[:, 0].copy(), detection_time=jam_f[:, 1].copy(),
+            survival_time=jam_f[:, 2].copy(), shakes=jam_i[:, 0].copy(),
+            jam_grains_remaining=jam_i[:, 1].copy(),
+            final_flow_time=float(fs[L.F_FINAL_FLOW]), shake_start=shake_start,
+            exit_time=exit_time, grain_diameter=st["grain_diameter"].copy(),
+            sample_time=sample_time, grains_remaining=st["samples"][:n_samples].copy(),
+            empty_time=empty_time, end_time=end_time, shaking_time=shaking_time,
+            mass_flux=steady_mass_flux(exit_time, mass, blocked),
+            packing_fraction=self._packing_fraction,
+            bulk_density=scene.density * scene.thickness * self._packing_fraction,
+            n_steps=n_steps, grain_steps=grain_steps, wall_time=self.wall_time,
+            settle_wall_time=self.settle_wall_time,
+            grain_steps_per_second=grain_steps / self.wall_time if self.wall_time > 0 else math.nan,
+            max_overlap_fraction=float(fs[L.F_MAX_OVERLAP]), time_step=scene.time_step,
+            hertz_collision_time=scene.hertz_collision_time,
+            fields=self._fields() if scene.fields else None,
+        )
+
+    def _fields(self) -> dict:
+        st = self._state
+        nx, ny = int(st["iprm"][L.I_FIELD_NX]), int(st["iprm"][L.I_FIELD_NY])
+        cell = st["prm"][L.P_FIELD_CELL]
+        x0, y0 = st["prm"][L.P_FIELD_X_LO], st["prm"][L.P_FIELD_Y_LO]
+        stats = st["field_stats"].reshape(ny, nx, 9)
+        windows = stats[..., 0]
+        out = {"x_edges": x0 + cell * np.arange(nx + 1), "y_edges": y0 + cell * np.arange(ny + 1),
+               "window_count": windows.astype(np.int64)}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for q, name in enumerate(("speed", "vx", "vy", "pressure")):
+                mean = stats[..., 1 + q] / windows
+                var = stats[..., 5 + q] / windows - mean**2
+                out[f"{name}_mean"] = np.where(windows > 0, mean, np.nan)
+                out[f"{name}_std"] = np.where(windows > 0, np.sqrt(np.maximum(var, 0.0)), np.nan)
+        return out
+
+    # --- checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
+        """Write the complete state (atomically) so that :meth:`load_checkpoint` continues
+        bit-identically."""
+        if self._state is None:
+            self._start()
+        S.save(self._state, path, {
+            "scene": json.dumps(self.scene.to_dict()), "seed": self.seed, "phase": self.phase,
+            "status": self.status, "settle_time": self.settle_time,
+            "settle_wall_time": self.settle_wall_time, "wall_time": self.wall_time,
+            "packing_fraction": self._packing_fraction,
+            "packing_from_cache": self.packing_from_cache,
+            "cache_dir": "" if self._cache_dir is None else str(self._cache_dir),
+        })
+
+    @classmethod
+    def load_checkpoint(cls, path: str | os.PathLike) -> "Realization":
+        st, attrs = S.load(path)
+        scene = Scene.from_dict(json.loads(attrs["scene"]))
+        cache = attrs["cache_dir"] or False
+        run = cls(scene, int(attrs["seed"]), packing_cache=cache)
+        run._state = st
+        run.phase = str(attrs["phase"])
+        run.status = str(attrs["status"])
+        run.settle_time = float(attrs["settle_time"])
+        run.settle_wall_time = float(attrs["settle_wall_time"])
+        run.wall_time = float(attrs["wall_time"])
+        run._packing_fraction = float(attrs["packing_fraction"])
+        run.packing_from_cache = bool(attrs["packing_from_cache"])
+        return run
+
+
+def _blocked_intervals(jam_time, shakes, shake_start, shake_period, end_time):
+    """[k, 2] intervals during which the flow was stopped: from each jam's start to the end of
+    the last shake it took (or to the end of the run)."""
+    out = []
+    s = 0
+    for start, n_shakes in zip(jam_time, shakes):
+        n_shakes = int(n_shakes)
+        if n_shakes == 0 or s + n_shakes > len(shake_start):
+            out.append((start, end_time))
+            break
+        s += n_shakes
+        out.append((start, min(shake_start[s - 1] + shake_period, end_time)))
+    return np.array(out).reshape(-1, 2)
+
+
+def steady_mass_flux(exit_time, mass, blocked) -> float:
+    """Mass flux (kg/s) between the 10 % and 90 % exit quantiles, over the flowing time of that
+    interval (the time the flow was stopped by jams and shakes taken out). NaN with < 20 exits.
+    """
+    done = np.isfinite(exit_time)
+    if done.sum() < 20:
+        return math.nan
+    order = np.argsort(exit_time[done])
+    times = exit_time[done][order]
+    masses = mass[done][order]
+    k10 = int(0.1 * len(times))
+    k90 = int(0.9 * len(times))
+    t10, t90 = times[k10], times[k90]
+    lost = 0.0
+    for a, b in blocked:
+        lost += max(0.0, min(b, t90) - max(a, t10))
+    span = t90 - t10 - lost
+    if span <= 0:
+        return math.nan
+    return float(masses[k10 + 1: k90 + 1].sum() / span)
+
+
+def packing_fraction(st: S.State, scene: Scene) -> float:
+    """Area fraction of the settled packing, counted by grain centres in a bulk box: two large
+    diameters clear of the side walls, from two large diameters above the top of the inclined
+    walls (or the outlet, if the fill does not reach above them) to four below the top of the
+    fill. NaN when the fill is too shallow for such a box."""
+    n = st["ist"][L.S_N]
+    pos = st["x"][:n, 0]
+    radius = st["radius"][:n]
+    d_l = scene.large_diameter
+    half = 0.5 * scene.hopper_width - 2 * d_l
+    top = np.quantile(pos[:, 1], 0.98) - 4 * d_l
+    bottom = float(st["incline_top"]) + 2 * d_l
+    if top - bottom < 2 * d_l:
+        bottom = 2 * d_l
+        half = 0.5 * scene.outlet_width
+    if top - bottom < 2 * d_l or half <= d_l:
+        return math.nan
+    inside = (np.abs(pos[:, 0]) < half) & (pos[:, 1] > bottom) & (pos[:, 1] < top)
+    return float(np.sum(np.pi * radius[inside] ** 2) / (2 * half * (top - bottom)))
