@@ -1,0 +1,214 @@
+"""Jam rate against elapsed time and against grains remaining: is it constant?
+
+If jamming is a Poisson process, jams arrive at a constant rate per second of *flow*
+whatever the time since opening and however much material is left. Both axes are binned per
+grid point, and in each bin the jams n_b are counted against the flowing time spent there
+E_b (s), so that jammed and shaking periods, and realizations that already emptied, do not
+count as exposure:
+
+- **elapsed time** t since opening: flowing intervals are [0, first jam), [restart, next jam),
+  …, reconstructed from the jam log (``data.jammed_intervals``) and intersected with each bin;
+- **grains remaining** N: the N(t) samples (``grains_remaining``) at flowing instants, each
+  worth one ``sample_time`` step; a jam falls in the bin of its ``jam_grains_remaining``.
+
+Bin edges are chosen so that every bin has the same exposure (they do not look at the jams),
+so under a constant rate each bin expects the same count. Two likelihood-ratio tests of a
+constant rate (Poisson, exposure as offset):
+
+- **any change**: piecewise-constant rate against one rate, G = 2 Σ n_b ln(n_b/(λ̂E_b)),
+  χ²(B − 1);
+- **trend**: log-linear rate λ(u) = λ₀ e^{β u} against one rate, χ²(1), with u the bin's
+  exposure-weighted centre — more powerful against a steady drift, and β gives its size
+  (``trend`` = relative change of the rate per unit of the axis).
+
+References
+----------
+D. R. Cox & P. A. W. Lewis, The Statistical Analysis of Series of Events (Methuen 1966), ch. 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+from scipy import stats
+
+from . import data
+from .glm import garwood_interval, poisson_fit
+
+AXES = {
+    "time": ("s", "elapsed time since opening"),
+    "grains": ("1", "grains remaining N"),
+}
+
+
+def fit(ds: xr.Dataset, axis: str = "time", n_bins: int = 5, confidence: float = 0.95,
+        min_jams: int = 10) -> xr.Dataset:
+    """Binned jam rate per grid point and tests of a constant rate.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Campaign dataset.
+    axis : {"time", "grains"}
+        Elapsed time since opening, or grains remaining.
+    n_bins : int
+        Bins per point (equal exposure); fewer are used when a point has fewer than
+        5 jams per bin on average, down to 2.
+    confidence : float
+        Level of the rate intervals (Garwood).
+    min_jams : int
+        Points with fewer jams are reported but not judged.
+
+    Returns
+    -------
+    xarray.Dataset
+        On (``point``, ``bin``): ``bin_low``, ``bin_high``, ``bin_centre`` (axis units),
+        ``n_jams``, ``exposure`` (s of flow), ``rate`` (s⁻¹) with ``rate_low``/``_high``
+        (NaN for unused bins); on ``point``: ``constant_rate``, ``lr_any``, ``pvalue_any``,
+        ``trend``, ``trend_se``, ``pvalue_trend`` and ``verdict``.
+    """
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {list(AXES)}, got {axis!r}")
+    pts = data.points(ds)
+    n_points = pts.sizes["point"]
+    grid = {k: np.full((n_points, n_bins), np.nan) for k in (
+        "bin_low", "bin_high", "bin_centre", "n_jams", "exposure", "rate", "rate_low",
+        "rate_high")}
+    per = {k: np.full(n_points, np.nan) for k in (
+        "constant_rate", "lr_any", "pvalue_any", "trend", "trend_se", "pvalue_trend")}
+    verdicts = []
+    for i, point in enumerate(pts["point"].values):
+        tasks = data.tasks_of_point(ds, point)
+        if tasks.size == 0:
+            verdicts.append("no finished realizations")
+            continue
+        values, weights, jam_values = _exposure_samples(ds, tasks, axis)
+        n_total = jam_values.size
+        if weights.sum() <= 0:
+            verdicts.append("no flowing time recorded")
+            continue
+        per["constant_rate"][i] = n_total / weights.sum()
+        bins = int(np.clip(n_total // 5, 2, n_bins))
+        edges = _equal_exposure_edges(values, weights, bins)
+        counts = np.histogram(jam_values, edges)[0].astype(float)
+        exposure = np.histogram(values, edges, weights=weights)[0]
+        centre = (np.histogram(values, edges, weights=weights * values)[0]
+                  / np.where(exposure > 0, exposure, np.nan))
+        rate, low, high = garwood_interval(counts, np.where(exposure > 0, exposure, np.nan),
+                                           confidence)
+        for name, v in (("bin_low", edges[:-1]), ("bin_high", edges[1:]), ("bin_centre", centre),
+                        ("n_jams", counts), ("exposure", exposure), ("rate", rate),
+                        ("rate_low", low), ("rate_high", high)):
+            grid[name][i, :bins] = v
+        if n_total == 0:
+            verdicts.append("no jams: the rate is only bounded above")
+            continue
+        used = exposure > 0
+        lam = n_total / exposure[used].sum()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            terms = np.where(counts[used] > 0,
+                             counts[used] * np.log(counts[used] / (lam * exposure[used])), 0.0)
+        per["lr_any"][i] = 2 * terms.sum()
+        per["pvalue_any"][i] = stats.chi2.sf(per["lr_any"][i], used.sum() - 1)
+        trend = poisson_fit(counts[used], exposure[used],
+                            np.column_stack([np.ones(used.sum()), centre[used]]),
+                            scale_overdispersion=False)
+        if trend.converged:
+            flat_loglik = (counts[used] @ np.log(lam * exposure[used])
+                           - n_total - _log_factorial(counts[used]))
+            lr = max(2 * (trend.loglik - flat_loglik), 0.0)
+            per["trend"][i], per["trend_se"][i] = trend.params[1], trend.stderr[1]
+            per["pvalue_trend"][i] = stats.chi2.sf(lr, 1)
+        verdicts.append(_verdict(n_total, min_jams, per["pvalue_any"][i],
+                                 per["pvalue_trend"][i], per["trend"][i], axis,
+                                 1 - confidence))
+    units, long_name = AXES[axis]
+    out = xr.Dataset(coords={**pts.coords, "bin": np.arange(n_bins)})
+    for name, values in grid.items():
+        u = {"n_jams": "1", "exposure": "s", "rate": "s-1", "rate_low": "s-1",
+             "rate_high": "s-1"}.get(name, units)
+        out[name] = (("point", "bin"), values, {"units": u})
+    meta = {"constant_rate": ("s-1", "jams per second of flow"),
+            "lr_any": ("1", "LR statistic, piecewise-constant vs constant rate"),
+            "pvalue_any": ("1", "chi2(B-1) p-value"),
+            "trend": (f"1/({units})" if units != "1" else "1", "d ln(rate)/d(axis)"),
+            "trend_se": (f"1/({units})" if units != "1" else "1", "standard error of trend"),
+            "pvalue_trend": ("1", "chi2(1) p-value of the trend")}
+    for name, values in per.items():
+        u, ln = meta[name]
+        out[name] = ("point", values, {"units": u, "long_name": ln})
+    out["verdict"] = ("point", np.array(verdicts, dtype=object))
+    out.attrs.update(axis=axis, axis_units=units, axis_long_name=long_name,
+                     confidence=confidence, min_jams=min_jams)
+    return out
+
+
+def _exposure_samples(ds, tasks, axis):
+    """(values, weights, jam_values): exposure as weighted samples of the axis, and the jams.
+
+    For ``time`` the samples are fine sub-intervals of each flowing interval (exact
+    intersection with bins to within the sub-interval, 1/200 of the run); for ``grains``,
+    the N(t) samples at flowing instants, weighted by the sampling step.
+    """
+    values, weights, jam_values = [], [], []
+    sample_time = ds["sample_time"].values if "sample_time" in ds else np.zeros(0)
+    for k in tasks:
+        jammed = data.jammed_intervals(ds, k)
+        end = float(ds["end_time"].values[k])
+        jams = data.jams_of_tasks(ds, np.array([k]))
+        if axis == "time":
+            starts = np.concatenate([[0.0], jammed[:, 1]])
+            stops = np.concatenate([jammed[:, 0], [end]])
+            step = end / 200 if end > 0 else 1.0
+            for a, b in zip(starts, stops):
+                if b <= a:
+                    continue
+                m = max(int(np.ceil((b - a) / step)), 1)
+                edges = np.linspace(a, b, m + 1)
+                values.append(0.5 * (edges[1:] + edges[:-1]))
+                weights.append(np.diff(edges))
+            jam_values.append(ds["jam_time"].values[jams])
+        else:
+            if sample_time.size < 2:
+                continue
+            dt = np.diff(sample_time, append=sample_time[-1] + (sample_time[-1] - sample_time[-2]))
+            n_left = ds["grains_remaining"].values[k].astype(float)
+            flowing = (sample_time < end) & (n_left > 0)
+            for a, b in jammed:
+                flowing &= ~((sample_time >= a) & (sample_time < b))
+            values.append(n_left[flowing])
+            weights.append(dt[flowing])
+            jam_values.append(ds["jam_grains_remaining"].values[jams].astype(float))
+    cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)  # noqa: E731
+    return cat(values), cat(weights), cat(jam_values)
+
+
+def _equal_exposure_edges(values, weights, bins):
+    order = np.argsort(values)
+    v, w = values[order], weights[order]
+    cumulative = np.cumsum(w) / w.sum()
+    inner = np.interp(np.arange(1, bins) / bins, cumulative, v)
+    span = v[-1] - v[0]
+    pad = 1e-9 * (span if span > 0 else 1.0) + 0.5
+    # Widen the outer edges so that jams at the extremes (e.g. N at a jam) fall inside.
+    return np.concatenate([[v[0] - pad], inner, [v[-1] + pad]])
+
+
+def _log_factorial(n):
+    from scipy import special
+
+    return special.gammaln(np.asarray(n) + 1).sum()
+
+
+def _verdict(n, min_jams, p_any, p_trend, trend, axis, alpha):
+    what = "elapsed time" if axis == "time" else "grains remaining"
+    if n < min_jams:
+        return f"too few jams to decide ({int(n)} < {min_jams})"
+    if (np.isfinite(p_trend) and p_trend < alpha) or (np.isfinite(p_any) and p_any < alpha):
+        direction = ""
+        if np.isfinite(trend):
+            direction = " (rate rises with " if trend > 0 else " (rate falls with "
+            direction += what + ")"
+        return (f"rate changes with {what}{direction}: p = {p_any:.2g} (any), "
+                f"{p_trend:.2g} (trend)")
+    return f"consistent with a constant rate: p = {p_any:.2g} (any), {p_trend:.2g} (trend)"
