@@ -1,0 +1,11 @@
+"""The campaign runner: a grid file -> realizations over MPI ranks -> one labelled dataset.
+
+Modules: :mod:`campaign.grid` (grid file, validation, seeds), :mod:`campaign.manager`
+(rank 0: schedules and computes), :mod:`campaign.worker` (one task; the loop of ranks > 0),
+:mod:`campaign.tags` (every MPI message), :mod:`campaign.history` (status of every task),
+:mod:`campaign.store` (atomic per-task files), :mod:`campaign.dataset` (``campaign.nc``),
+:mod:`campaign.cli` (the command). Importing ``campaign`` imports neither the kernel nor MPI,
+and compiles nothing.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,174 @@
+"""The ``campaign`` command.
+
+::
+
+    campaign GRID.toml [--fresh] [--retry-failed] [--output DIR] [--no-report] [--no-gather]
+    campaign plan GRID.toml [--ranks N] [--tasks]
+    campaign status OUTPUT
+    campaign gather OUTPUT
+    campaign report OUTPUT
+    campaign bench [ARGS...]              the kernel benchmark (kernel.bench), arguments as is
+    campaign bench-ensemble [--realizations N] [--ranks 1 2] ...
+
+Run under ``mpirun -n N`` or alone. Exit status: see :mod:`campaign.run` (0 ok, 1 some
+realizations failed, 2 bad grid file or arguments, 3 interrupted, 4 dataset not written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "run")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "bench":
+        try:
+            from kernel.bench import main as kernel_bench
+        except ImportError as exc:
+            print(f"campaign bench: kernel.bench is not available ({exc})", file=sys.stderr)
+            return 2
+        return int(kernel_bench(argv[1:]) or 0)
+    if not argv or argv[0] in ("-h", "--help"):
+        _run_parser().print_help()
+        print("\nother commands: " + ", ".join(f"campaign {c}" for c in SUBCOMMANDS[:-1]))
+        return 0 if argv else 2
+    command = argv[0] if argv[0] in SUBCOMMANDS else "run"
+    rest = argv[1:] if command in SUBCOMMANDS and argv[0] == command else argv
+    try:
+        return {"run": _run, "plan": _plan, "status": _status, "gather": _gather,
+                "report": _report, "bench-ensemble": _bench_ensemble}[command](rest, argv)
+    except BrokenPipeError:
+        return 0
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="campaign", description="Run a campaign of hopper "
+                                "realizations over MPI ranks (mpirun -n N campaign GRID.toml).")
+    p.add_argument("grid", type=Path, help="grid file (TOML)")
+    p.add_argument("--output", type=Path, help="output directory (overrides [campaign] output)")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over: delete the finished realizations, checkpoints, history "
+                        "and dataset in the output directory")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run the realizations that failed in an earlier run again")
+    p.add_argument("--no-report", action="store_true", help="gather the dataset, skip the report")
+    p.add_argument("--no-gather", action="store_true",
+                   help="leave the dataset and the report for `campaign gather` (e.g. for "
+                        "a quick benchmark)")
+    p.add_argument("--packing-cache", metavar="DIR",
+                   help="where settled packings are cached (default: HOPPERFLOW_CACHE or "
+                        "~/.cache/hopperflow/packings)")
+    return p
+
+
+def _run(args: list[str], argv: list[str]) -> int:
+    from campaign.run import RunOptions, run_campaign
+
+    try:
+        ns = _run_parser().parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    options = RunOptions(grid_path=ns.grid, output=ns.output, fresh=ns.fresh,
+                         retry_failed=ns.retry_failed, report=not ns.no_report,
+                         gather=not ns.no_gather, packing_cache=ns.packing_cache,
+                         argv=tuple(argv))
+    return run_campaign(options)
+
+
+def _load_or_exit(path: Path):
+    from campaign.grid import GridError, load_grid
+
+    try:
+        return load_grid(path), None
+    except GridError as exc:
+        print(f"campaign: error: {exc}", file=sys.stderr)
+        return None, 2
+
+
+def _plan(args: list[str], argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="campaign plan", description="List the tasks of a grid "
+                                "file and estimate their cost before running it.")
+    p.add_argument("grid", type=Path)
+    p.add_argument("--ranks", type=int, default=None,
+                   help="also estimate the wall time on this many ranks")
+    p.add_argument("--tasks", action="store_true", help="list every realization with its seed")
+    try:
+        ns = p.parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    grid, code = _load_or_exit(ns.grid)
+    if grid is None:
+        return code
+    from campaign.plan import print_plan
+
+    print_plan(grid, ranks=ns.ranks, tasks=ns.tasks)
+    return 0
+
+
+def _output_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("output", type=Path, help="campaign output directory")
+    return p
+
+
+def _status(args: list[str], argv: list[str]) -> int:
+    p = _output_parser("campaign status", "Done/running/failed/pending per grid point.")
+    p.add_argument("--failures", action="store_true",
+                   help="print the traceback of every failed realization")
+    try:
+        ns = p.parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    from campaign.plan import print_status
+
+    return print_status(ns.output, failures=ns.failures)
+
+
+def _gather(args: list[str], argv: list[str]) -> int:
+    p = _output_parser("campaign gather", "Consolidate the task files into OUTPUT/campaign.nc.")
+    try:
+        ns = p.parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    from campaign.dataset import gather
+    from campaign.grid import GridError
+
+    try:
+        path = gather(ns.output)
+    except (FileNotFoundError, GridError) as exc:
+        print(f"campaign gather: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"campaign: dataset written to {path}")
+    return 0
+
+
+def _report(args: list[str], argv: list[str]) -> int:
+    p = _output_parser("campaign report", "Write OUTPUT/report/ from OUTPUT/campaign.nc "
+                       "(analysis.report.write_report).")
+    try:
+        ns = p.parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    if not (ns.output / "campaign.nc").exists():
+        print(f"campaign report: error: {ns.output / 'campaign.nc'} not found; run "
+              f"`campaign gather {ns.output}` first", file=sys.stderr)
+        return 2
+    try:
+        from analysis.report import write_report
+    except ImportError as exc:
+        print(f"campaign report: error: analysis.report is not importable ({exc})",
+              file=sys.stderr)
+        return 2
+    path = write_report(ns.output)
+    print(f"campaign: report written to {path}")
+    return 0
+
+
+def _bench_ensemble(args: list[str], argv: list[str]) -> int:
+    from campaign.bench import main as bench_main
+
+    return bench_main(args)

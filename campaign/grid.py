@@ -1,0 +1,426 @@
+"""The grid file: a TOML description of a campaign, validated once into frozen dataclasses.
+
+A grid file has three parts (SI units, angles in degrees)::
+
+    [campaign]                  # how to run: name, output directory, realizations, root seed
+    [scene]                     # scene parameters common to every point (kernel.Scene names)
+    [grid]                      # axes; the grid is their Cartesian product
+    # or several [[grid]] tables: the grid is the union of their products
+
+Everything is checked here, before any simulation: unknown keys, wrong types, out-of-range
+values (by building every point's :class:`kernel.scene.Scene`), empty axes and duplicate points.
+Each problem raises :class:`GridError`, whose message names the key, the line of the grid file
+where it was given (when it can be found) and what is allowed. The command turns a
+:class:`GridError` into exit status 2 on every rank.
+
+Seeds: a realization's seed is drawn from ``numpy.random.SeedSequence`` fed with the root seed,
+a stable hash of the point's own scene parameters (the sorted ``key = value`` pairs given in
+``[scene]`` and on the axes) and the realization index. It therefore does not depend on the
+order of the points, on the other points of the grid or on the number of ranks: adding grid
+points or ranks never changes existing results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+# Keys of the [campaign] table: name -> (type, default, description). ``None`` default: required.
+CAMPAIGN_KEYS: dict[str, tuple[type, Any, str]] = {
+    "name": (str, None, "campaign name (default: the grid file's name without .toml)"),
+    "output": (str, None, "output directory, created if missing (default: runs/<name>), "
+                          "relative to the working directory"),
+    "realizations": (int, None, "realizations per grid point, >= 1"),
+    "seed": (int, None, "root seed, an integer in [0, 2**63)"),
+    "checkpoint_interval": (float, 900.0, "wall-clock seconds between periodic checkpoints of "
+                                          "a running realization, > 0"),
+    "progress_interval": (float, 30.0, "seconds between progress lines when stdout is not a "
+                                       "terminal, > 0"),
+    "service_interval": (float, 0.25, "target wall-clock seconds of one kernel chunk, i.e. how "
+                                      "often a rank looks at its messages, > 0"),
+}
+REQUIRED_CAMPAIGN_KEYS = ("realizations", "seed")
+TOP_LEVEL_KEYS = ("campaign", "scene", "grid")
+MAX_SEED = 2**63
+
+
+class GridError(ValueError):
+    """A grid file is invalid. ``key`` names the offending key (``table.key``), ``line`` the
+    line of the grid file (1-based) when known."""
+
+    def __init__(self, message: str, key: str | None = None, line: int | None = None,
+                 path: str | None = None):
+        self.key, self.line, self.path = key, line, path
+        where = path or "grid file"
+        if line is not None:
+            where += f":{line}"
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    """The [campaign] table, validated."""
+
+    name: str
+    output: Path
+    realizations: int
+    seed: int
+    checkpoint_interval: float = 900.0
+    progress_interval: float = 30.0
+    service_interval: float = 0.25
+
+
+@dataclass(frozen=True)
+class Point:
+    """One grid point: a unique combination of scene parameters.
+
+    ``params`` are the explicitly given parameters (``[scene]`` plus this point's axis values),
+    ``scene`` all parameters of the resolved :class:`~kernel.scene.Scene`, both as sorted
+    ``(key, value)`` tuples. ``source`` says where it came from (e.g. ``[[grid]] #2``).
+    """
+
+    index: int
+    params: tuple[tuple[str, Any], ...]
+    scene: tuple[tuple[str, Any], ...]
+    axes: tuple[str, ...]
+    source: str
+
+    @property
+    def params_dict(self) -> dict[str, Any]:
+        return dict(self.params)
+
+    @property
+    def scene_dict(self) -> dict[str, Any]:
+        return dict(self.scene)
+
+    def label(self) -> str:
+        """``outlet_width=0.027 wall_angle=45`` from the axis values (or "(single point)")."""
+        p = self.params_dict
+        return " ".join(f"{k}={p[k]:g}" if isinstance(p[k], float) else f"{k}={p[k]}"
+                        for k in self.axes) or "(single point)"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One realization: a grid point and a realization index, with its derived seed.
+
+    ``task_id`` is a hash of everything that determines the result (the full resolved scene,
+    the realization index and the seed), so a finished task is recognised by its parameters,
+    not by a file name alone.
+    """
+
+    task_id: str
+    point: int
+    realization: int
+    seed: int
+    params: tuple[tuple[str, Any], ...]
+    scene: tuple[tuple[str, Any], ...]
+
+    @property
+    def scene_dict(self) -> dict[str, Any]:
+        return dict(self.scene)
+
+    @property
+    def params_dict(self) -> dict[str, Any]:
+        return dict(self.params)
+
+    def identity(self) -> str:
+        """Canonical JSON of what determines the result; stored in the task's files."""
+        return _canonical({"scene": self.scene_dict, "realization": self.realization,
+                           "seed": self.seed})
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A validated grid file."""
+
+    path: Path
+    text: str
+    settings: CampaignSettings
+    scene: tuple[tuple[str, Any], ...]
+    points: tuple[Point, ...]
+    axes: tuple[str, ...]
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def tasks(self) -> list[Task]:
+        """Every realization of every point, in grid order (point, then realization)."""
+        out = []
+        for point in self.points:
+            for r in range(self.settings.realizations):
+                seed = realization_seed(self.settings.seed, point.params_dict, r)
+                identity = _canonical({"scene": point.scene_dict, "realization": r,
+                                       "seed": seed})
+                task_id = hashlib.sha256(identity.encode()).hexdigest()[:20]
+                out.append(Task(task_id, point.index, r, seed, point.params, point.scene))
+        return out
+
+    def varying(self) -> tuple[str, ...]:
+        """Scene parameters that take more than one value over the grid, in axis order."""
+        out = []
+        for key in self.axes:
+            if len({_canonical(p.scene_dict[key]) for p in self.points}) > 1:
+                out.append(key)
+        return tuple(out)
+
+
+# --- seeds --------------------------------------------------------------------------------------
+def params_hash_words(params: Mapping[str, Any]) -> list[int]:
+    """Four 32-bit words of the SHA-256 of the sorted, canonical ``key = value`` pairs."""
+    digest = hashlib.sha256(_canonical(dict(params)).encode()).digest()
+    return [int.from_bytes(digest[i:i + 4], "little") for i in range(0, 16, 4)]
+
+
+def realization_seed(root_seed: int, params: Mapping[str, Any], realization: int) -> int:
+    """The seed of one realization: ``SeedSequence([root, *hash(params), realization])``
+    reduced to a non-negative int64."""
+    sequence = np.random.SeedSequence([int(root_seed), *params_hash_words(params),
+                                       int(realization)])
+    return int(sequence.generate_state(1, np.uint64)[0] & np.uint64(2**63 - 1))
+
+
+def _canonical(value: Any) -> str:
+    return json.dumps(_plain(value), sort_keys=True, separators=(",", ":"))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    return value
+
+
+# --- locating keys in the text --------------------------------------------------------------------
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
+
+
+class _Locator:
+    """Finds the line of ``key`` in table ``[table]`` (or the n-th ``[[table]]``)."""
+
+    def __init__(self, text: str):
+        self.lines = text.splitlines()
+
+    def find(self, table: str | None, key: str | None = None, index: int | None = None
+             ) -> int | None:
+        current, count = None, -1
+        header_line = None
+        for number, line in enumerate(self.lines, start=1):
+            m = _HEADER.match(line)
+            if m:
+                name = m.group(2).strip()
+                if name == table and m.group(1) == "[[":
+                    count += 1
+                    current = (name, count)
+                else:
+                    current = (name, None)
+                if current == (table, index if m.group(1) == "[[" else None):
+                    header_line = number
+                continue
+            if key is None:
+                continue
+            in_table = (current is None and table is None) or (
+                current is not None and current[0] == table
+                and (index is None or current[1] == index))
+            if in_table and re.match(rf"^\s*[\"']?{re.escape(key)}[\"']?\s*=", line):
+                return number
+        return header_line if key is None else None
+
+
+# --- loading --------------------------------------------------------------------------------------
+def load_grid(path: str | Path) -> Grid:
+    """Read and validate a grid file; raise :class:`GridError` on the first problem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise GridError(f"cannot read the grid file: {exc.strerror or exc}", path=str(path))
+    return parse_grid(text, path)
+
+
+def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
+    """Validate grid-file text (see the module docstring); raise :class:`GridError`."""
+    from kernel.scene import Scene, SceneError
+
+    path = Path(path)
+    where = str(path)
+    locate = _Locator(text)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        line = _toml_error_line(str(exc))
+        raise GridError(f"not valid TOML: {exc}", line=line, path=where) from None
+
+    def error(message, table=None, key=None, index=None):
+        line = locate.find(table, key, index)
+        name = f"{table}.{key}" if table and key else (key or table)
+        return GridError(message, key=name, line=line, path=where)
+
+    for key in data:
+        if key not in TOP_LEVEL_KEYS:
+            raise error(f"unknown table or key '{key}'{_suggest(key, TOP_LEVEL_KEYS)}; "
+                        f"allowed: [campaign], [scene], [grid] or [[grid]]", key=key)
+
+    # [campaign]
+    table = data.get("campaign")
+    if table is None:
+        raise GridError("missing [campaign] table; it needs at least "
+                        "realizations = <int> and seed = <int>", key="campaign", path=where)
+    if not isinstance(table, dict):
+        raise error("'campaign' must be a table: [campaign]", key="campaign")
+    settings = _campaign_settings(table, path, error)
+
+    # [scene]
+    base = data.get("scene", {})
+    if not isinstance(base, dict):
+        raise error("'scene' must be a table: [scene]", key="scene")
+    for key in base:
+        if key not in Scene.parameter_names():
+            raise error(f"[scene] {key}: unknown scene parameter"
+                        f"{_suggest(key, Scene.parameter_names())}; known: "
+                        f"{', '.join(Scene.parameter_names())}", "scene", key)
+    try:
+        Scene.from_dict(base)
+    except SceneError as exc:
+        raise error(f"[scene] {exc}", "scene", exc.key) from None
+
+    # [grid] or [[grid]]
+    raw = data.get("grid", [{}])
+    if isinstance(raw, dict):
+        tables, array = [raw], False
+    elif isinstance(raw, list) and all(isinstance(t, dict) for t in raw):
+        tables, array = raw, True
+        if not tables:
+            raise error("'grid' is an empty list; use [grid] or [[grid]] tables", key="grid")
+    else:
+        raise error("'grid' must be a [grid] table or [[grid]] tables of axes "
+                    "(key = [values])", key="grid")
+
+    points: list[Point] = []
+    seen: dict[str, str] = {}
+    axes_order: list[str] = []
+    for t_index, axes in enumerate(tables):
+        label = f"[[grid]] #{t_index + 1}" if array else "[grid]"
+        index = t_index if array else None
+        for key, values in axes.items():
+            if key not in Scene.parameter_names():
+                raise error(f"{label} {key}: unknown scene parameter"
+                            f"{_suggest(key, Scene.parameter_names())}; known: "
+                            f"{', '.join(Scene.parameter_names())}", "grid", key, index)
+            if key in base:
+                raise error(f"{label} {key}: also set in [scene]; give a parameter either "
+                            "in [scene] (fixed) or as an axis, not both", "grid", key, index)
+            if not isinstance(values, list):
+                raise error(f"{label} {key}: an axis must be a list of values, e.g. "
+                            f"{key} = [{values!r}], got {values!r}", "grid", key, index)
+            if not values:
+                raise error(f"{label} {key}: empty axis; give at least one value",
+                            "grid", key, index)
+            if key not in axes_order:
+                axes_order.append(key)
+        names = list(axes)
+        for combo in itertools.product(*(axes[k] for k in names)):
+            params = dict(base)
+            params.update(zip(names, combo))
+            try:
+                scene = Scene.from_dict(params)
+            except SceneError as exc:
+                in_axis = exc.key in names
+                raise error(f"{label} {exc}" + (f" (point {_show(dict(zip(names, combo)))})"
+                                                if in_axis else ""),
+                            "grid" if in_axis else "scene", exc.key,
+                            index if in_axis else None) from None
+            full = scene.to_dict()
+            explicit = {k: full[k] for k in params}  # normalised types (e.g. 45 -> 45.0)
+            fingerprint = _canonical(full)
+            shown = _show(dict(zip(names, combo))) or "(the [scene] point)"
+            if fingerprint in seen:
+                line = locate.find("grid", names[0], index) if names else None
+                raise GridError(f"duplicate point {shown} in {label}: the same scene as "
+                                f"{seen[fingerprint]}; every point must be unique",
+                                key=f"grid.{names[0]}" if names else "grid", line=line,
+                                path=where)
+            seen[fingerprint] = f"{shown} in {label}"
+            points.append(Point(len(points), tuple(sorted(explicit.items())),
+                                tuple(sorted(full.items())), tuple(names), label))
+    return Grid(path, text, settings, tuple(sorted(base.items())), tuple(points),
+                tuple(axes_order))
+
+
+def _campaign_settings(table: dict, path: Path, error) -> CampaignSettings:
+    values: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in CAMPAIGN_KEYS:
+            allowed = ", ".join(CAMPAIGN_KEYS)
+            raise error(f"[campaign] {key}: unknown key{_suggest(key, CAMPAIGN_KEYS)}; "
+                        f"allowed: {allowed}", "campaign", key)
+        kind, _, description = CAMPAIGN_KEYS[key]
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise error(f"[campaign] {key}: must be a whole number ({description}), "
+                        f"got {value!r}", "campaign", key)
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise error(f"[campaign] {key}: must be a number ({description}), "
+                            f"got {value!r}", "campaign", key)
+            value = float(value)
+            if not (math.isfinite(value) and value > 0):
+                raise error(f"[campaign] {key}: must be a finite number > 0, got {value!r}",
+                            "campaign", key)
+        if kind is str and not isinstance(value, str):
+            raise error(f"[campaign] {key}: must be a string ({description}), got {value!r}",
+                        "campaign", key)
+        values[key] = value
+    for key in REQUIRED_CAMPAIGN_KEYS:
+        if key not in values:
+            exc = error(f"[campaign] {key}: missing; {CAMPAIGN_KEYS[key][2]}", "campaign")
+            exc.key = f"campaign.{key}"
+            raise exc
+    if values["realizations"] < 1:
+        raise error(f"[campaign] realizations: must be at least 1, got {values['realizations']}",
+                    "campaign", "realizations")
+    if not 0 <= values["seed"] < MAX_SEED:
+        raise error(f"[campaign] seed: must be in [0, 2**63), got {values['seed']}",
+                    "campaign", "seed")
+    name = values.get("name", path.stem)
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]*", name):
+        raise error(f"[campaign] name: must be letters, digits, '_', '.', '-' "
+                    f"(starting with a letter or digit), got {name!r}", "campaign", "name")
+    output = values.get("output", f"runs/{name}")
+    if not output.strip():
+        raise error("[campaign] output: must not be empty", "campaign", "output")
+    values["name"], values["output"] = name, Path(output)
+    fields = {f.name for f in dataclasses.fields(CampaignSettings)}
+    return CampaignSettings(**{k: v for k, v in values.items() if k in fields})
+
+
+def _suggest(key: str, known) -> str:
+    match = difflib.get_close_matches(key, list(known), n=1)
+    return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def _show(values: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} = {v!r}" for k, v in values.items())
+
+
+def _toml_error_line(message: str) -> int | None:
+    m = re.search(r"line (\d+)", message)
+    return int(m.group(1)) if m else None

@@ -1,0 +1,154 @@
+"""Rank 0: the manager, which schedules and also computes.
+
+The loop is plain: receive, record, allocate, send (:meth:`Manager.service`). Rank 0 runs
+tasks itself and calls :meth:`Manager.service` between kernel chunks, so the other ranks are
+answered within about one chunk (``service_interval``) and two ranks keep two cores busy.
+Scheduling is dynamic pull, longest expected realization first. The manager keeps only the
+history (status per task) in memory; results go straight from the ranks to their task files.
+
+A signal on any rank (SIGTERM, SIGINT, SIGUSR1) starts a shutdown: no new tasks, every running
+task is told to checkpoint (``SHUTDOWN``), and rank 0 returns once every rank has stopped or
+``shutdown_timeout`` has passed.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from campaign.grid import Task
+from campaign.history import DONE, FAILED, PENDING, History
+from campaign.progress import Progress
+from campaign.store import Store
+from campaign.tags import Tag
+from campaign.worker import INTERRUPTED, StopFlag, TaskReport, run_task
+
+
+class Manager:
+    def __init__(self, comm, history: History, queue: list[Task], store: Store, settings,
+                 progress: Progress, stop: StopFlag, *, labels: dict[int, str] | None = None,
+                 packing_cache=None, save_interval: float = 5.0,
+                 shutdown_timeout: float = 300.0):
+        self.comm, self.history, self.store, self.settings = comm, history, store, settings
+        self.queue = list(queue)  # sorted: longest expected first
+        self.progress, self.stop = progress, stop
+        self.labels = labels or {}
+        self.packing_cache = packing_cache
+        self.save_interval, self.shutdown_timeout = save_interval, shutdown_timeout
+        self.active = set(range(1, comm.size))  # ranks that have not been stopped
+        self.running: dict[int, str] = {}  # rank -> task id
+        self.shutting_down = False
+        self.shutdown_started = 0.0
+        self.last_save = 0.0
+        self.failures = 0
+
+    # --- the loop ---------------------------------------------------------------------------
+    def run(self) -> None:
+        """Rank 0's work: compute tasks while servicing, then wait for the other ranks."""
+        self.save(force=True)
+        while True:
+            self.service()
+            task = self.allocate(0)
+            if task is None:
+                break
+            report = run_task(task, self.store, 0,
+                              service_interval=self.settings.service_interval,
+                              checkpoint_interval=self.settings.checkpoint_interval,
+                              between_chunks=self.service, packing_cache=self.packing_cache)
+            self.running.pop(0, None)
+            self.record(report)
+        while self.active:
+            self.service()
+            if self.shutting_down and (time.monotonic() - self.shutdown_started
+                                       > self.shutdown_timeout):
+                self.progress.message(
+                    f"campaign: ranks {sorted(self.active)} did not stop within "
+                    f"{self.shutdown_timeout:.0f} s of the shutdown; leaving them",
+                    sys.stderr)
+                break
+            time.sleep(0.002)
+        self.comm.test_sends()
+        self.save(force=True)
+        self.progress.close(self.history.counts())
+
+    def service(self) -> bool:
+        """Answer every waiting message; return True if the campaign is shutting down."""
+        if self.stop and not self.shutting_down:
+            self.begin_shutdown(f"{self.stop.name} received on rank 0")
+        while (probe := self.comm.iprobe()) is not None:
+            source, tag = probe
+            payload = self.comm.recv(source, tag)  # receive
+            tag = Tag(tag)
+            if isinstance(payload, TaskReport):
+                self.running.pop(source, None)
+                self.record(payload)  # record
+            if tag == Tag.INTERRUPTED:
+                self.active.discard(source)
+                self.begin_shutdown(f"rank {source} was interrupted")
+                continue
+            task = self.allocate(source)  # allocate
+            if task is None:  # send
+                self.comm.isend(None, source, Tag.STOP)
+                self.active.discard(source)
+            else:
+                self.comm.isend(task, source, Tag.TASK)
+        self.comm.test_sends()
+        self.save()
+        self.progress.tick(self.history.counts())
+        return self.shutting_down
+
+    # --- steps ------------------------------------------------------------------------------
+    def allocate(self, rank: int) -> Task | None:
+        if self.shutting_down or not self.queue:
+            return None
+        task = self.queue.pop(0)
+        self.history.start(task.task_id, rank)
+        self.running[rank] = task.task_id
+        return task
+
+    def record(self, report: TaskReport) -> None:
+        record = self.history[report.task_id]
+        self.history.finish(report.task_id, report)
+        if report.outcome == INTERRUPTED:
+            return
+        self.progress.record(record.cost, report.grain_steps)
+        if report.outcome == FAILED:
+            self.failures += 1
+            last = report.traceback.strip().splitlines()[-3:] if report.traceback else []
+            where = self.labels.get(record.point, f"point {record.point}")
+            self.progress.message(
+                f"campaign: FAILED task {record.task_id} ({where}, realization "
+                f"{record.realization}) on rank {report.rank}: {report.error}"
+                + ("\n    " + "\n    ".join(last) if last else ""), sys.stderr)
+        self.save()
+
+    def begin_shutdown(self, why: str) -> None:
+        if self.shutting_down:
+            return
+        self.shutting_down = True
+        self.shutdown_started = time.monotonic()
+        self.progress.message(f"campaign: {why}; checkpointing running realizations and "
+                              "stopping (rerun the same command to resume)", sys.stderr)
+        signum = int(self.stop.signum or 15)
+        for rank in sorted(self.running):
+            if rank != 0:
+                self.comm.isend(signum, rank, Tag.SHUTDOWN)
+        if self.stop.signum is None:
+            self.stop.set(signum)  # rank 0's own task checkpoints at its next chunk
+
+    def save(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self.last_save >= self.save_interval:
+            self.history.save(self.store.history_path)
+            self.last_save = now
+
+    # --- outcome ----------------------------------------------------------------------------
+    def complete(self) -> bool:
+        counts = self.history.counts()
+        return counts[PENDING] == 0 and counts["running"] == 0
+
+    def outcome_counts(self) -> dict[str, int]:
+        return self.history.counts()
+
+
+__all__ = ["Manager", "DONE", "FAILED"]

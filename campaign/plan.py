@@ -1,0 +1,110 @@
+"""``campaign plan`` (tasks and estimated cost) and ``campaign status`` (progress per point)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from campaign.grid import Grid, load_grid
+from campaign.history import DONE, FAILED, PENDING, RUNNING, History
+from campaign.store import Store
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
+    out = [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(str(c).rjust(w) if i else str(c).ljust(w)
+                      for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    return "\n".join(out)
+
+
+def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False) -> None:
+    from campaign.run import point_costs
+
+    try:
+        from kernel import Scene, estimate_cost
+    except ImportError:
+        estimate_cost = None
+    s = grid.settings
+    costs = point_costs(grid)
+    print(f"campaign {s.name}: {len(grid.points)} grid points x {s.realizations} realizations "
+          f"= {len(grid.points) * s.realizations} tasks; root seed {s.seed}; output {s.output}")
+    if grid.scene:
+        print("scene: " + ", ".join(f"{k} = {v}" for k, v in grid.scene))
+    rows = []
+    for point in grid.points:
+        est = (estimate_cost(Scene.from_dict(point.scene_dict)) if estimate_cost else {})
+        rows.append([str(point.index), point.label(), point.source, str(s.realizations),
+                     f"{est.get('simulated_time', float('nan')):.3g}",
+                     f"{est.get('grain_steps', float('nan')):.3g}",
+                     f"{costs[point.index]:.3g}",
+                     f"{costs[point.index] * s.realizations / 3600:.3g}"])
+    print(_table(rows, ["point", "parameters", "from", "real.", "sim. s/real.",
+                        "grain-steps/real.", "core-s/real.", "core-h"]))
+    total = sum(costs.values()) * s.realizations
+    print(f"estimated cost: {total / 3600:.3g} core-hours ({total:.3g} core-seconds), from "
+          "kernel.estimate_cost (measured kernel rate; rough: jams and settling vary)")
+    if ranks:
+        longest = max(costs.values(), default=0.0)
+        wall = max(total / ranks, longest)
+        print(f"on {ranks} ranks: about {wall / 3600:.3g} h wall time "
+              f"(at least the longest realization, {longest:.3g} s)")
+    if tasks:
+        rows = [[t.task_id, str(t.point), str(t.realization), str(t.seed)]
+                for t in grid.tasks()]
+        print(_table(rows, ["task_id", "point", "realization", "seed"]))
+
+
+def print_status(output: Path, failures: bool = False) -> int:
+    store = Store(output)
+    if not store.grid_path.exists():
+        print(f"campaign status: error: {store.grid_path} not found: is {output} a campaign "
+              "output directory?", file=sys.stderr)
+        return 2
+    grid = load_grid(store.grid_path)
+    rows_by_id, info = History.load_rows(store.history_path)
+    per_point: dict[int, dict[str, int]] = {p.index: {DONE: 0, RUNNING: 0, FAILED: 0,
+                                                      PENDING: 0, "checkpointed": 0}
+                                            for p in grid.points}
+    failed = []
+    for task in grid.tasks():
+        counts = per_point[task.point]
+        stored = store.task_identity(task.task_id)
+        if stored is not None and stored[0] == task.identity():
+            counts[stored[1]] += 1
+            if stored[1] == FAILED:
+                failed.append(task)
+            continue
+        row = rows_by_id.get(task.task_id, {})
+        counts[RUNNING if row.get("status") == RUNNING else PENDING] += 1
+        if store.checkpoint_path(task.task_id).exists():
+            counts["checkpointed"] += 1
+    rows = []
+    for point in grid.points:
+        c = per_point[point.index]
+        rows.append([str(point.index), point.label(), str(c[DONE]), str(c[RUNNING]),
+                     str(c[FAILED]), str(c[PENDING]), str(c["checkpointed"])])
+    total = {k: sum(c[k] for c in per_point.values()) for k in (DONE, RUNNING, FAILED, PENDING)}
+    sessions = info.get("sessions", [])
+    print(f"campaign {grid.settings.name} in {output}: {total[DONE]} done, {total[RUNNING]} "
+          f"running, {total[FAILED]} failed, {total[PENDING]} pending of "
+          f"{sum(total.values())}")
+    if sessions:
+        last = sessions[-1]
+        state = (f"finished {last['finished']}" if last.get("finished")
+                 else "still running, or killed before it could finish")
+        print(f"last run: started {last.get('started', '?')} on {last.get('ranks', '?')} "
+              f"ranks, {state}")
+    print(_table(rows, ["point", "parameters", "done", "running", "failed", "pending",
+                        "checkpointed"]))
+    if total[RUNNING]:
+        print("(running: started by the last run and not finished; if that run is no longer "
+              "alive they resume from their checkpoint or start over on the next run)")
+    for task in failed:
+        meta = store.read_task(task.task_id).meta
+        print(f"failed: task {task.task_id} (point {task.point}, realization "
+              f"{task.realization}, rank {meta.get('rank')}): {meta.get('error')}")
+        if failures:
+            print("    " + str(meta.get("traceback", "")).rstrip().replace("\n", "\n    "))
+    return 0

@@ -1,0 +1,289 @@
+"""``campaign grid.toml``: validate, prepare the store, schedule, gather, report.
+
+Every rank validates the grid file itself and the ranks agree (``allgather``) before anything
+else happens, so a bad grid file gives exit status 2 on every rank, with the message printed
+once by rank 0. Rank 0 then prepares the output directory (lock, ``--fresh``, resume) and
+broadcasts the go-ahead; it runs the :class:`~campaign.manager.Manager` while ranks > 0 run
+:func:`~campaign.worker.worker_loop`. At the end rank 0 gathers the dataset and writes the
+report.
+
+Exit status: 0 all realizations finished; 1 some failed (the others finished); 2 bad grid file
+or unusable output directory; 3 interrupted by a signal or incomplete (rerun to resume);
+4 finished but the dataset could not be written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from campaign.grid import Grid, GridError, Task, load_grid
+from campaign.history import DONE, FAILED, PENDING, History
+from campaign.store import Store
+from campaign.worker import StopFlag
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_GATHER = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    grid_path: Path
+    output: Path | None = None
+    fresh: bool = False
+    retry_failed: bool = False
+    report: bool = True
+    gather: bool = True
+    packing_cache: str | None = None
+    argv: tuple[str, ...] | None = None
+
+
+def run_campaign(options: RunOptions) -> int:
+    stop = StopFlag().install()
+    from campaign.comm import MPIUnavailable, world
+
+    try:
+        comm = world()
+    except MPIUnavailable as exc:
+        print(f"campaign: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    # 1. Validate on every rank, then agree.
+    grid, problem = None, None
+    try:
+        grid = load_grid(options.grid_path)
+    except GridError as exc:
+        problem = str(exc)
+    problems = comm.allgather(problem)
+    if any(problems):
+        if comm.rank == 0:
+            first = next((p, r) for r, p in enumerate(problems) if p)
+            where = "" if first[1] == 0 else f" (on rank {first[1]})"
+            print(f"campaign: error{where}: {first[0]}", file=sys.stderr)
+        return EXIT_USAGE
+    settings = grid.settings
+    output = Path(options.output) if options.output else settings.output
+    store = Store(output)
+    cache = options.packing_cache
+
+    # 2. Rank 0 prepares the store and the queue; the others wait for its go-ahead.
+    if comm.rank != 0:
+        if comm.bcast(None) != "go":
+            return EXIT_USAGE
+        from campaign.worker import worker_loop
+
+        worker_loop(comm, store, settings, stop, packing_cache=cache)
+        return EXIT_OK
+
+    lock = None
+    try:
+        lock = _lock(store, options.fresh)
+        history, queue, notes = prepare(grid, store, options, comm)
+    except (OSError, GridError) as exc:
+        print(f"campaign: error: {exc}", file=sys.stderr)
+        comm.bcast("error")
+        return EXIT_USAGE
+    comm.bcast("go")  # even with nothing to run: the workers ask, get STOP and exit
+    for note in notes:
+        print(f"campaign: {note}")
+    try:
+        return _manage(grid, store, history, queue, options, comm, stop, cache)
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _manage(grid, store, history, queue, options, comm, stop, cache) -> int:
+    from campaign.manager import Manager
+    from campaign.progress import Progress
+    from campaign.provenance import utc_now
+
+    settings = grid.settings
+    counts = history.counts()
+    remaining_cost = sum(history[t.task_id].cost for t in queue)
+    progress = Progress(settings.name, len(history.order), remaining_cost,
+                        interval=settings.progress_interval)
+    print(f"campaign {settings.name}: {len(history.order)} realizations "
+          f"({len(grid.points)} points x {settings.realizations}), {counts[DONE]} done, "
+          f"{counts[FAILED]} failed, {len(queue)} to run on {comm.size} rank"
+          f"{'s' if comm.size > 1 else ''}; output {store.root}")
+    sys.stdout.flush()
+    labels = {p.index: p.label() for p in grid.points}
+    manager = Manager(comm, history, queue, store, settings, progress, stop, labels=labels,
+                      packing_cache=cache)
+    manager.run()
+    history.info["sessions"][-1]["finished"] = utc_now()
+    history.save(store.history_path)
+
+    counts = history.counts()
+    if not manager.complete():
+        print(f"campaign: stopped with {counts[PENDING] + counts['running']} realizations "
+              f"not finished ({counts[DONE]} done, {counts[FAILED]} failed); rerun the same "
+              "command to resume", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    status = EXIT_FAILED if counts[FAILED] else EXIT_OK
+    if counts[FAILED]:
+        print(f"campaign: {counts[FAILED]} of {len(history.order)} realizations failed; "
+              f"`campaign status {store.root}` lists them (rerun with --retry-failed to try "
+              "them again)", file=sys.stderr)
+    if options.gather:
+        from campaign.dataset import gather
+
+        try:
+            path = gather(store.root)
+            print(f"campaign: dataset written to {path}")
+        except Exception as exc:
+            print(f"campaign: error: gathering the dataset failed: {type(exc).__name__}: {exc}"
+                  f"; the task files are intact, retry with `campaign gather {store.root}`",
+                  file=sys.stderr)
+            return EXIT_GATHER
+        if options.report:
+            write_report(store.root)
+    return status
+
+
+def write_report(output: Path) -> Path | None:
+    """The analysis report of a gathered campaign; a failure is reported, never raised."""
+    try:
+        from analysis.report import write_report as analysis_write_report
+    except ImportError as exc:
+        print(f"campaign: warning: skipping the report, analysis.report is not importable "
+              f"({exc}); the dataset is complete", file=sys.stderr)
+        return None
+    try:
+        path = analysis_write_report(Path(output))
+    except Exception as exc:
+        import traceback
+
+        traceback.print_exc()
+        print(f"campaign: error: the report failed ({type(exc).__name__}: {exc}); the dataset "
+              f"{Path(output) / 'campaign.nc'} is intact; retry with `campaign report "
+              f"{output}`", file=sys.stderr)
+        return None
+    print(f"campaign: report written to {path}")
+    return path
+
+
+def prepare(grid: Grid, store: Store, options: RunOptions, comm
+            ) -> tuple[History, list[Task], list[str]]:
+    """Create/clean the output directory, rebuild the history from a previous run and the
+    task files, and return the history and the queue (longest expected first)."""
+    from campaign.provenance import session_info
+
+    notes = []
+    if options.fresh:
+        for name in ("tasks", "checkpoints", "report"):
+            shutil.rmtree(store.root / name, ignore_errors=True)
+        for path in (store.history_path, store.dataset_path):
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+    store.create()
+    removed = store.remove_temporaries()
+    if removed:
+        notes.append(f"removed {removed} partial file(s) left by an interrupted run")
+    from campaign.store import atomic_write_text
+
+    atomic_write_text(store.grid_path, grid.text)
+
+    tasks = grid.tasks()
+    costs = point_costs(grid)
+    history = History.from_tasks(tasks, {t.task_id: costs[t.point] for t in tasks})
+    rows, info = History.load_rows(store.history_path)
+    history.resume(rows)
+    known = {t.task_id for t in tasks}
+    queue = []
+    for task in tasks:
+        record = history[task.task_id]
+        stored = store.task_identity(task.task_id)
+        if stored is not None and stored[0] != task.identity():
+            moved = store.set_aside(store.task_path(task.task_id), "mismatch")
+            notes.append(f"task file {moved.name} does not match its task; set aside")
+            stored = None
+        if stored is None and store.task_path(task.task_id).exists():
+            moved = store.set_aside(store.task_path(task.task_id), "unreadable")
+            notes.append(f"task file {moved.name} is unreadable; set aside")
+        outcome = stored[1] if stored else None
+        if outcome == DONE or (outcome == FAILED and not options.retry_failed):
+            record.status = outcome
+            if outcome == FAILED:
+                meta = store.read_task(task.task_id).meta
+                record.error = str(meta.get("error", ""))
+            continue
+        record.status = PENDING
+        record.checkpointed = store.checkpoint_path(task.task_id).exists()
+        queue.append(task)
+    orphans = [p for p in store.tasks_dir.glob("*.h5") if p.stem not in known]
+    if orphans:
+        notes.append(f"{len(orphans)} task file(s) belong to points no longer in the grid; "
+                     "kept on disk, left out of the dataset")
+    # Longest expected first; checkpointed ones before equal-cost fresh ones; then grid order.
+    queue.sort(key=lambda t: (-history[t.task_id].cost, not history[t.task_id].checkpointed,
+                              t.point, t.realization))
+    history.info = {
+        "campaign_name": grid.settings.name,
+        "root_seed": grid.settings.seed,
+        "grid_file": grid.text,
+        "grid_sha256": grid.sha256,
+        "grid_path": str(grid.path),
+        "started": info.get("started") or "",
+        "sessions": list(info.get("sessions", [])),
+    }
+    session = session_info(list(options.argv) if options.argv is not None else None,
+                           comm.size, comm.library_version())
+    history.info["sessions"].append(session)
+    if not history.info["started"]:
+        history.info["started"] = session["started"]
+    return history, queue, notes
+
+
+def point_costs(grid: Grid) -> dict[int, float]:
+    """Estimated core-seconds of one realization of each point (0 when unknown)."""
+    try:
+        from kernel import Scene, estimate_cost
+    except ImportError:
+        return {p.index: 0.0 for p in grid.points}
+    out = {}
+    for point in grid.points:
+        try:
+            out[point.index] = float(estimate_cost(Scene.from_dict(point.scene_dict))
+                                     ["core_seconds"])
+        except Exception:
+            out[point.index] = 0.0
+    return out
+
+
+class _Lock:
+    def __init__(self, fh):
+        self.fh = fh
+
+    def close(self):
+        with contextlib.suppress(OSError):
+            self.fh.close()
+
+
+def _lock(store: Store, fresh: bool) -> _Lock:
+    """An exclusive lock on ``<output>/.lock`` so two campaigns never share an output."""
+    import fcntl
+    import socket
+
+    store.root.mkdir(parents=True, exist_ok=True)
+    fh = open(store.root / ".lock", "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise OSError(f"{store.root} is in use by {holder}; wait for it to finish or use "
+                      "another output") from None
+    except OSError:
+        pass  # filesystems without flock: carry on unlocked
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.ctime()}\n")
+    fh.flush()
+    return _Lock(fh)
