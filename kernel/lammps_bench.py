@@ -339,7 +339,7 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
                wall_normal_damping, friction, wall_friction, time_step, n_steps,
                gravity=GRAVITY, warmup_steps=200, skin=None, exit_y=None,
                grain_angular_velocity=None, pair_style="auto", clip_normal=False,
-               log_file=None) -> dict[str, Any]:
+               repeats=1, log_file=None) -> dict[str, Any]:
     """Time ``n_steps`` of the scene in LAMMPS on one core, after ``warmup_steps``.
 
     Parameters (SI units)
@@ -359,12 +359,16 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
     grain_angular_velocity : [n] spins (rad/s), default 0.
     pair_style : "auto", "gran/hooke/history" or "granular" (see the module docstring).
     clip_normal : clip F_n at zero (LAMMPS limit_damping).
-    log_file : write LAMMPS's log here (default: no log).
+    repeats : time ``repeats`` consecutive runs of ``n_steps`` (the simulation continues) and
+        report the fastest; on a shared machine use the same policy for our kernel.
+    log_file : write LAMMPS's log here (default: a temporary file, read and deleted).
 
     Returns
     -------
-    dict with grain_steps_per_second, seconds, n_steps, n_grains (mean of the counts before and
-    after the timed run, used for the rate), n_grains_start, n_grains_end, warmup_steps,
+    dict with grain_steps_per_second (of the fastest repeat), grain_steps_per_second_median,
+    grain_steps_per_second_all, repeats; and for the fastest repeat: seconds, n_steps, n_grains
+    (mean of the counts before and after the timed run, used for the rate), n_grains_start,
+    n_grains_end; warmup_steps,
     lammps_version, pair_style, time_step, skin; from LAMMPS's log of the timed run:
     lammps_loop_seconds (its own timer of the step loop), neighbor_list_builds,
     dangerous_builds, neighbors_per_atom (LAMMPS's "Ave neighs/atom": half-list pairs per
@@ -372,6 +376,9 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
     """
     n_steps = int(n_steps)
     warmup_steps = int(warmup_steps)
+    repeats = int(repeats)
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     if warmup_steps < 0:
@@ -392,24 +399,34 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
         try:
             if warmup_steps:
                 lmp.command(f"run {warmup_steps} post no")
-            n_start = count_grains(lmp)
-            t0 = time.perf_counter()
-            lmp.command(f"run {n_steps}")
-            seconds = time.perf_counter() - t0
-            n_end = count_grains(lmp)
+            timings = []  # (rate, seconds, n_start, n_end, log stats) per repeat
+            for _ in range(repeats):
+                n_start = count_grains(lmp)
+                t0 = time.perf_counter()
+                lmp.command(f"run {n_steps}")
+                seconds = time.perf_counter() - t0
+                n_end = count_grains(lmp)
+                lmp.command("log none")  # flush and close the log before reading it
+                with open(log_file, encoding="utf-8", errors="replace") as fh:
+                    stats = _parse_log(fh.read())
+                lmp.command(f"log \"{log_file}\" append")
+                rate = 0.5 * (n_start + n_end) * n_steps / seconds
+                timings.append((rate, seconds, n_start, n_end, stats))
         finally:
             lmp.close()
-        with open(log_file, encoding="utf-8", errors="replace") as fh:
-            log_stats = _parse_log(fh.read())
     finally:
-        if own_log:
+        if own_log and os.path.exists(log_file):
             os.unlink(log_file)
-    n_mean = 0.5 * (n_start + n_end)
+    rate, seconds, n_start, n_end, log_stats = max(timings, key=lambda t: t[0])
+    rates = [t[0] for t in timings]
     return {
-        "grain_steps_per_second": n_mean * n_steps / seconds,
+        "grain_steps_per_second": rate,
+        "grain_steps_per_second_median": float(np.median(rates)),
+        "grain_steps_per_second_all": rates,
+        "repeats": repeats,
         "seconds": seconds,
         "n_steps": n_steps,
-        "n_grains": n_mean,
+        "n_grains": 0.5 * (n_start + n_end),
         "n_grains_start": n_start,
         "n_grains_end": n_end,
         "warmup_steps": warmup_steps,
@@ -463,51 +480,82 @@ def _default_parameters():
     }, s
 
 
-def main(argv=None) -> int:
-    import argparse  # noqa: PLC0415
-    import json  # noqa: PLC0415
-
-    p = argparse.ArgumentParser(description="LAMMPS rate on a settled dense pile (one core)")
-    p.add_argument("--grains", type=int, default=8750)
-    p.add_argument("--settle-steps", type=int, default=100000)
-    p.add_argument("--warmup-steps", type=int, default=200)
-    p.add_argument("--steps", type=int, default=5000)
-    p.add_argument("--pair-style", default="auto", choices=PAIR_STYLES)
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args(argv)
-
-    params, scene = _default_parameters()
-    grains, d, walls = dense_pile(a.grains, scene.hopper_width, scene.small_diameter,
-                                  scene.large_diameter, scene.small_fraction,
-                                  scene.wall_particle_diameter, a.seed)
-    # Settle in LAMMPS, then start the benchmark from the settled state.
-    lmp, _ = setup_lammps(grains, np.zeros_like(grains), d, walls,
-                          scene.wall_particle_diameter, pair_style=a.pair_style, **params)
+def settle_pile(grains, diameter, walls, wall_diameter, params, n_steps, pair_style="auto"):
+    """Let LAMMPS settle a pile for ``n_steps``; return its grain state and contact count."""
+    lmp, _ = setup_lammps(grains, np.zeros_like(grains), diameter, walls, wall_diameter,
+                          pair_style=pair_style, **params)
     try:
         lmp.command("compute contacts grains contact/atom")
         lmp.command("compute total_contacts grains reduce sum c_contacts")
         lmp.command("variable contacts equal c_total_contacts")
-        t0 = time.perf_counter()
-        lmp.command(f"run {a.settle_steps} post no")
-        settle_seconds = time.perf_counter() - t0
-        st = grain_state(lmp)
-        contacts = lmp.extract_variable("contacts")
+        lmp.command(f"run {int(n_steps)} post no")
+        state = grain_state(lmp)
+        state["contacts"] = np.array(lmp.extract_variable("contacts"))
     finally:
         lmp.close()
-    result = run_lammps(st["position"], st["velocity"], st["diameter"], walls,
-                        scene.wall_particle_diameter, n_steps=a.steps,
-                        warmup_steps=a.warmup_steps, pair_style=a.pair_style,
-                        grain_angular_velocity=st["angular_velocity"], **params)
-    result["settle_steps"] = a.settle_steps
-    result["settle_seconds"] = settle_seconds
+    return state
+
+
+def main(argv=None) -> int:
+    import argparse  # noqa: PLC0415
+    import json  # noqa: PLC0415
+
+    p = argparse.ArgumentParser(
+        description="LAMMPS rate (grain-steps/s, one core) on a settled dense pile of the default "
+                    "scene's grains on a row of wall particles in a 43 cm box; with --outlet, "
+                    "during discharge through a hole in the floor")
+    p.add_argument("--grains", type=int, default=8750)
+    p.add_argument("--settle-steps", type=int, default=100000)
+    p.add_argument("--warmup-steps", type=int, default=200)
+    p.add_argument("--steps", type=int, default=5000)
+    p.add_argument("--repeats", type=int, default=1, help="timed runs; the fastest is reported")
+    p.add_argument("--outlet", type=float, default=0.0,
+                   help="clear width of a centred hole opened in the floor after settling, m "
+                        "(0: closed); grains 3 cm below the floor leave")
+    p.add_argument("--pair-style", default="auto", choices=PAIR_STYLES)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--settled", help="cache of the settled pile (.npz): read if it exists, "
+                                     "else written")
+    a = p.parse_args(argv)
+
+    params, scene = _default_parameters()
+    dw = scene.wall_particle_diameter
+    grains, d, walls = dense_pile(a.grains, scene.hopper_width, scene.small_diameter,
+                                  scene.large_diameter, scene.small_fraction, dw, a.seed)
+    settle_seconds = float("nan")
+    if a.settled and os.path.exists(a.settled):
+        st = dict(np.load(a.settled))
+    else:
+        t0 = time.perf_counter()
+        st = settle_pile(grains, d, walls, dw, params, a.settle_steps, a.pair_style)
+        settle_seconds = time.perf_counter() - t0
+        if a.settled:
+            np.savez(a.settled, **st)
+    exit_y = None
+    if a.outlet > 0:
+        floor = np.abs(walls[:, 1]) < 1e-12
+        hole = floor & (np.abs(walls[:, 0]) < 0.5 * a.outlet + 0.5 * dw)
+        walls = walls[~hole]
+        exit_y = -scene.exit_depth
+    result = run_lammps(st["position"], st["velocity"], st["diameter"], walls, dw,
+                        n_steps=a.steps, warmup_steps=a.warmup_steps, pair_style=a.pair_style,
+                        repeats=a.repeats,
+                        grain_angular_velocity=st["angular_velocity"], exit_y=exit_y, **params)
     speed = np.linalg.norm(st["velocity"], axis=1)
-    result["max_speed_after_settling"] = float(speed.max())
-    result["mean_speed_after_settling"] = float(speed.mean())
-    # Overlaps per grain (grain-grain counted for both grains, grain-wall once).
-    result["contacts_per_grain_after_settling"] = contacts / len(speed)
-    result["pile_height"] = float(st["position"][:, 1].max())
-    result["normal_stiffness"] = params["normal_stiffness"]
-    result["normal_damping"] = params["normal_damping"]
+    result.update({
+        "outlet": a.outlet,
+        "settle_steps": a.settle_steps,
+        "settle_seconds": settle_seconds,
+        "max_speed_after_settling": float(speed.max()),
+        "mean_speed_after_settling": float(speed.mean()),
+        # Overlaps per grain (a grain-grain contact counts for both grains).
+        "contacts_per_grain_after_settling": float(st["contacts"]) / len(speed),
+        "pile_height": float(st["position"][:, 1].max()),
+        "normal_stiffness": params["normal_stiffness"],
+        "tangential_stiffness": params["tangential_stiffness"],
+        "normal_damping": params["normal_damping"],
+        "friction": params["friction"],
+    })
     print(json.dumps(result, indent=2))
     return 0
 

@@ -206,8 +206,12 @@ def test_run_lammps_returns_sane_numbers():
     grains, d, walls = lammps_bench.dense_pile(n, width=0.15, seed=3)
     vel = rng.normal(0.0, 0.05, (n, 2))
     result = lammps_bench.run_lammps(grains, vel, d, walls, SCENE.wall_particle_diameter,
-                                     n_steps=200, warmup_steps=50, **params())
+                                     n_steps=200, warmup_steps=50, repeats=2, **params())
     assert result["n_steps"] == 200
+    assert result["repeats"] == 2 and len(result["grain_steps_per_second_all"]) == 2
+    assert result["grain_steps_per_second"] == max(result["grain_steps_per_second_all"])
+    assert result["neighbor_list_builds"] >= 1 and result["dangerous_builds"] == 0
+    assert 0.0 < result["lammps_loop_seconds"] <= result["seconds"]
     assert result["n_grains_start"] == result["n_grains_end"] == n
     assert result["n_grains"] == n
     assert result["pair_style"] == "gran/hooke/history"
