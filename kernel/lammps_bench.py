@@ -44,8 +44,9 @@ How the LAMMPS set-up matches our model (docs/model.md, kernel/scene.py)
 - Grains leaving: with ``exit_y`` the lower y boundary of the box is a fixed boundary at
   ``exit_y`` and atoms that cross it are dropped (``thermo_modify lost ignore``) — the cheapest
   way; grain-steps are counted with the mean of the grain counts before and after the timed run.
-- One core: one MPI rank (the module is used in a serial process), ``OMP_NUM_THREADS=1`` and the
-  plain (not ``/omp``) styles. LAMMPS writes nothing to stdout (``-screen none``); its log goes
+- One core: one MPI rank (``MPI.COMM_SELF`` through mpi4py, so even under ``mpirun`` each
+  process runs its own one-rank LAMMPS), ``OMP_NUM_THREADS=1`` and the plain (not ``/omp``)
+  styles. LAMMPS writes nothing to stdout (``-screen none``); its log goes
   to ``log_file`` if given, otherwise to a temporary file that is read (loop time, neighbour-list
   builds) and deleted.
 
@@ -127,6 +128,17 @@ def import_lammps():
     return lammps
 
 
+def _comm_self():
+    """MPI.COMM_SELF when mpi4py is available, so that a process launched under mpirun (e.g.
+    one rank of a campaign) still runs a one-rank LAMMPS; None otherwise (LAMMPS then uses
+    MPI_COMM_WORLD, which is one rank in a serial process)."""
+    try:
+        from mpi4py import MPI  # noqa: PLC0415
+    except ImportError:
+        return None
+    return MPI.COMM_SELF
+
+
 def _f(value) -> str:
     """A float as LAMMPS input text, exactly (shortest repr that round-trips)."""
     return repr(float(value))
@@ -202,7 +214,7 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
     ybound = "mm" if exit_y is None else "fm"
 
     cmdargs = ["-screen", "none", "-nocite", "-log", log_file if log_file else "none"]
-    lmp = lammps(cmdargs=cmdargs)
+    lmp = lammps(cmdargs=cmdargs, comm=_comm_self())
     commands: list[str] = []
 
     def cmd(line: str) -> None:
@@ -451,7 +463,6 @@ def dense_pile(n_grains=8750, width=0.43, small_diameter=0.00602, large_diameter
     x_left, x_right = -0.5 * width - rw, 0.5 * width + rw   # wall centres
     spacing = 1.02 * large_diameter
     per_row = int((width - spacing) // spacing) + 1
-    rows = -(-n_grains // per_row)
     i = np.arange(n_grains)
     x0 = -0.5 * (per_row - 1) * spacing
     gx = x0 + (i % per_row) * spacing + rng.uniform(-0.05, 0.05, n_grains) * large_diameter
@@ -463,7 +474,6 @@ def dense_pile(n_grains=8750, width=0.43, small_diameter=0.00602, large_diameter
     side_y = np.arange(wall_diameter, height, wall_diameter)
     left = np.column_stack([np.full_like(side_y, x_left), side_y])
     right = np.column_stack([np.full_like(side_y, x_right), side_y])
-    del rows
     return grains, d, np.vstack([floor, left, right])
 
 
