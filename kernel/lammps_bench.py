@@ -45,8 +45,9 @@ How the LAMMPS set-up matches our model (docs/model.md, kernel/scene.py)
   ``exit_y`` and atoms that cross it are dropped (``thermo_modify lost ignore``) — the cheapest
   way; grain-steps are counted with the mean of the grain counts before and after the timed run.
 - One core: one MPI rank (``MPI.COMM_SELF`` through mpi4py, so even under ``mpirun`` each
-  process runs its own one-rank LAMMPS), ``OMP_NUM_THREADS=1`` and the plain (not ``/omp``)
-  styles. LAMMPS writes nothing to stdout (``-screen none``); its log goes
+  process runs its own one-rank LAMMPS), and the plain styles, which are single-threaded whatever
+  OMP_NUM_THREADS says (no ``-sf omp``; the environment is not touched, so our kernel's threads
+  in the same process are not affected). LAMMPS writes nothing to stdout (``-screen none``); its log goes
   to ``log_file`` if given, otherwise to a temporary file that is read (loop time, neighbour-list
   builds) and deleted.
 
@@ -101,7 +102,6 @@ def import_lammps():
 
     Raises ImportError with a fix when the module or its MPI library cannot be loaded.
     """
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     preloaded = _preload_mpi()
     try:
         from lammps import lammps  # noqa: PLC0415
