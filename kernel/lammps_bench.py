@@ -47,9 +47,16 @@ How the LAMMPS set-up matches our model (docs/model.md, kernel/scene.py)
 - One core: one MPI rank (``MPI.COMM_SELF`` through mpi4py, so even under ``mpirun`` each
   process runs its own one-rank LAMMPS), and the plain styles, which are single-threaded whatever
   OMP_NUM_THREADS says (no ``-sf omp``; the environment is not touched, so our kernel's threads
-  in the same process are not affected). LAMMPS writes nothing to stdout (``-screen none``); its log goes
-  to ``log_file`` if given, otherwise to a temporary file that is read (loop time, neighbour-list
-  builds) and deleted.
+  in the same process are not affected). LAMMPS writes nothing to stdout (``-screen none``);
+  its log goes to ``log_file`` if given, otherwise to a temporary file that is read (loop time,
+  neighbour-list builds) and deleted.
+
+Validation (tests/test_lammps_bench.py): with both pair styles, LAMMPS reproduces the analytic
+restitution of the linear spring-dashpot for grain-grain (m̄ = m/2) and grain-wall (m̄ = m, and
+the wall's own γ_n) head-on impacts to 0.5 % at Δt = τ_c/500 (≈ 1 % at the scene's τ_c/50, from
+contact start/end falling between steps); the closed form of a sticking oblique impact on a wall
+particle (k_t, γ_t = γ_n/2 on m̄, disk inertia) to 1 % in v_x and 0.5 % in ω; and a settled pile
+weighs Σ ρ h π d²/4 g on the frozen wall row to 1e-4.
 
 The LAMMPS wheel loads ``libmpi.so.12``, which the ``mpich`` wheel installs in ``<venv>/lib``, a
 directory the dynamic loader does not search. :func:`import_lammps` preloads that library from
