@@ -95,6 +95,11 @@ def points(ds: xr.Dataset) -> xr.Dataset:
     )
 
 
+def grid_parameters_of_points(pts: xr.Dataset) -> list[str]:
+    """Names of the grid parameters carried by a result on ``point``."""
+    return [str(n) for n in pts.coords if n != "point" and pts[n].dims == ("point",)]
+
+
 def tasks_of_point(ds: xr.Dataset, point: int, finished_only: bool = True) -> np.ndarray:
     """Indices on ``task`` of the tasks of one grid point (finished ones by default)."""
     mask = ds["point"].values.astype(int) == int(point)
@@ -194,25 +199,25 @@ def point_label_dict(pts: xr.Dataset, i: int) -> dict:
     out = {"point": int(pts["point"].values[i])}
     for name in pts.coords:
         if name != "point" and pts[name].dims == ("point",):
-            out[str(name)] = _plain(pts[name].values[i])
+            out[str(name)] = plain(pts[name].values[i])
     return out
 
 
 def _hashable(value):
-    value = _plain(value)
+    value = plain(value)
     if isinstance(value, float) and math.isnan(value):
         return "nan"
     return value
 
 
-def _plain(value):
+def plain(value):
     if isinstance(value, np.generic):
         return value.item()
     return value
 
 
 def _fmt(value) -> str:
-    value = _plain(value)
+    value = plain(value)
     if isinstance(value, float):
         return f"{value:.3g}"
     return str(value)

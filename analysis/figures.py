@@ -1,0 +1,373 @@
+"""Figures of the campaign report, drawn from the estimators' xarray results.
+
+Every function returns a :class:`matplotlib.figure.Figure` built without pyplot (no global
+state, no display needed) and leaves saving to :func:`save`, which writes PNG and PDF.
+Outlet widths are shown in cm, times in s; colours run with the outlet width.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+
+from . import data, fields as fields_mod, jamprob
+from .flux import beverloo
+
+_CMAP = colormaps["viridis"]
+
+
+def save(fig: Figure, directory: Path, name: str) -> list[Path]:
+    """Write ``<name>.png`` (150 dpi) and ``<name>.pdf``; return both paths."""
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = [directory / f"{name}.png", directory / f"{name}.pdf"]
+    fig.savefig(paths[0], dpi=150, bbox_inches="tight")
+    # The layout is settled by the first save; freezing it halves the cost of the second.
+    fig.set_layout_engine("none")
+    fig.savefig(paths[1], bbox_inches="tight")
+    return paths
+
+
+def _curve_label(pts: xr.Dataset, members) -> str:
+    text = data.describe_point(pts, members[0])
+    return ", ".join(part for part in text.split(", ") if not part.startswith("D ="))
+
+
+def _colours(n):
+    return [_CMAP(x) for x in np.linspace(0.05, 0.85, max(n, 1))]
+
+
+def survival_curves(ds: xr.Dataset, surv: xr.Dataset, members, km_of) -> Figure:
+    """Kaplan–Meier survival (log scale) with band and fitted exponential, one curve's points.
+
+    ``km_of(point)`` returns :func:`analysis.survival.kaplan_meier` of a point.
+    """
+    pts = surv
+    fig = Figure(figsize=(7.5, 5))
+    ax = fig.add_subplot()
+    drawn = 0
+    for colour, i in zip(_colours(len(members)), members):
+        km = km_of(int(pts["point"].values[i]))
+        if km.sizes["time"] == 0:
+            continue
+        t = km["time"].values
+        # Step function starting at S(0) = 1.
+        ts = np.concatenate([[0.0], t])
+        ss = np.concatenate([[1.0], km["survival"].values])
+        label = (f"D = {100 * float(pts['outlet_width'].values[i]):.3g} cm "
+                 f"({int(surv['n_jams'].values[i])} jams)")
+        positive = ss > 0
+        ax.step(ts[positive], ss[positive], where="post", color=colour, label=label)
+        low, high = km["survival_low"].values, km["survival_high"].values
+        ok = np.isfinite(low) & np.isfinite(high) & (low > 0)
+        if ok.any():
+            ax.fill_between(t[ok], low[ok], high[ok], step="post", color=colour, alpha=0.18,
+                            linewidth=0)
+        tau = float(surv["mean_survival"].values[i])
+        grid = np.linspace(0, t.max(), 100)
+        ax.plot(grid, np.exp(-grid / tau), "--", color=colour, linewidth=1)
+        drawn += 1
+    ax.set_yscale("log")
+    ax.set_xlabel("survival time t (s)")
+    ax.set_ylabel("fraction of survival times > t")
+    ax.set_title("Survival-time distribution, " + _curve_label(pts, members)
+                 + "\nsteps: Kaplan–Meier (band: 95 %); dashed: exp(−t/τ̂), censored MLE",
+                 fontsize=10)
+    if drawn:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no jams", transform=ax.transAxes, ha="center")
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def mean_survival(surv: xr.Dataset) -> Figure:
+    """Mean survival time against outlet width: censored MLE with interval and algebraic mean."""
+    fig = Figure(figsize=(7.5, 5))
+    ax = fig.add_subplot()
+    groups = data.group_points(surv)
+    for colour, members in zip(_colours(len(groups)), groups):
+        D = 100 * surv["outlet_width"].values[members]
+        tau = surv["mean_survival"].values[members]
+        low = surv["mean_survival_low"].values[members]
+        high = surv["mean_survival_high"].values[members]
+        label = _curve_label(surv, members)
+        finite = np.isfinite(tau)
+        top = np.where(np.isfinite(high), high, np.nan)
+        ax.errorbar(D[finite], tau[finite],
+                    yerr=[tau[finite] - low[finite], np.nan_to_num(top[finite] - tau[finite])],
+                    fmt="o-", color=colour, capsize=3, label=f"{label}: ML (censored)")
+        bound = ~finite & np.isfinite(low)
+        if bound.any():
+            ax.plot(D[bound], low[bound], "^", color=colour, markersize=9,
+                    label=f"{label}: no jams, lower bound")
+        ax.plot(D, surv["mean_survival_algebraic"].values[members], "s:", color=colour,
+                alpha=0.6, label=f"{label}: algebraic mean")
+    ax.set_yscale("log")
+    ax.set_xlabel("outlet width D (cm)")
+    ax.set_ylabel("mean survival time τ (s)")
+    ax.set_title("Mean survival time (bars: exact 95 % interval)", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
+    """Jams per grain against D with Garwood bars, both fitted laws and the one-per-hopper line."""
+    fig = Figure(figsize=(7.5, 5))
+    ax = fig.add_subplot()
+    groups = data.group_points(points)
+    styles = {"exponential": "-", "gaussian": "--"}
+    for c, (colour, members) in enumerate(zip(_colours(len(groups)), groups)):
+        label = _curve_label(points, members)
+        D = points["outlet_width"].values[members]
+        p = points["jam_probability"].values[members]
+        low = points["jam_probability_low"].values[members]
+        high = points["jam_probability_high"].values[members]
+        jams = p > 0
+        ax.errorbar(100 * D[jams], p[jams], yerr=[p[jams] - low[jams], high[jams] - p[jams]],
+                    fmt="o", color=colour, capsize=3, label=f"{label}")
+        zero = (p == 0) & np.isfinite(high)
+        if zero.any():
+            ax.plot(100 * D[zero], high[zero], "v", color=colour, markersize=9,
+                    label=f"{label}: no jams (95 % upper bound)")
+        grid = np.linspace(D.min(), D.max(), 100)
+        for law, style in styles.items():
+            if np.isfinite(fit["intercept"].sel(law=law).values[c]):
+                ax.plot(100 * grid, jamprob.predict(fit, c, law, grid), style, color=colour,
+                        linewidth=1, label=f"{label}: {_law_text(law)}")
+        n0 = float(fit["hopper_grains"].values[c])
+        if np.isfinite(n0):
+            ax.axhline(1 / n0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_yscale("log")
+    ax.set_xlabel("outlet width D (cm)")
+    ax.set_ylabel("jam probability per grain discharged")
+    ax.set_title("Jam probability (bars: exact 95 %); dotted: one jam per hopper-full",
+                 fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def _law_text(law):
+    return {"exponential": "exp(α − a D/d)", "gaussian": "exp(α − b (D/d)²)"}[law]
+
+
+def jam_rate(rate: xr.Dataset, max_panels: int = 12) -> Figure:
+    """Binned jam rate per point with Garwood bars and the constant-rate fit."""
+    with_jams = [i for i in range(rate.sizes["point"])
+                 if np.nansum(rate["n_jams"].values[i]) > 0][:max_panels]
+    n = max(len(with_jams), 1)
+    cols = min(n, 4)
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(3.3 * cols, 2.8 * rows + 0.6), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False)
+    axis, units = rate.attrs["axis"], rate.attrs["axis_units"]
+    xlabel = "elapsed time since opening (s)" if axis == "time" else "grains remaining N"
+    for ax in axes.flat[len(with_jams):]:
+        ax.set_visible(False)
+    if not with_jams:
+        axes[0, 0].set_visible(True)
+        axes[0, 0].text(0.5, 0.5, "no jams at any point", ha="center",
+                        transform=axes[0, 0].transAxes)
+    for ax, i in zip(axes.flat, with_jams):
+        used = np.isfinite(rate["rate"].values[i])
+        lo, hi = rate["bin_low"].values[i][used], rate["bin_high"].values[i][used]
+        r = rate["rate"].values[i][used]
+        centre = rate["bin_centre"].values[i][used]
+        ax.errorbar(centre, r, xerr=[centre - lo, hi - centre],
+                    yerr=[r - rate["rate_low"].values[i][used],
+                          rate["rate_high"].values[i][used] - r],
+                    fmt="o", capsize=2, color="C0", label="binned rate")
+        ax.axhline(float(rate["constant_rate"].values[i]), color="C1", label="constant rate")
+        p = rate["pvalue_trend"].values[i]
+        ax.set_title(data.describe_point(rate, i) + (f"\ntrend p = {p:.2g}" if np.isfinite(p)
+                                                     else "\n(too few jams)"), fontsize=8)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel("jams per second of flow (s⁻¹)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    if with_jams:
+        axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Jam rate against " + ("elapsed time" if axis == "time" else "grains remaining")
+                 + " (bars: exact 95 %)", fontsize=10)
+    return fig
+
+
+def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
+    """Mass flux against D with bootstrap bars and the Beverloo fit per curve, and residuals."""
+    fig = Figure(figsize=(7.5, 6.5), layout="constrained")
+    ax, res = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+    groups = data.group_points(flux)
+    for c, (colour, members) in enumerate(zip(_colours(len(groups)), groups)):
+        label = _curve_label(flux, members)
+        D = flux["outlet_width"].values[members]
+        V = flux["mass_flux"].values[members]
+        se = flux["mass_flux_se"].values[members]
+        ax.errorbar(100 * D, 1e3 * V, yerr=1e3 * 1.96 * np.nan_to_num(se), fmt="o",
+                    color=colour, capsize=3, label=label)
+        C, k = float(fit["C"].values[c]), float(fit["k"].values[c])
+        if np.isfinite(C):
+            rho = np.nanmean(flux["bulk_density"].values[members])
+            d = np.nanmean(flux["mean_diameter"].values[members])
+            grid = np.linspace(max(k * d, np.nanmin(D) * 0.8), np.nanmax(D) * 1.05, 200)
+            ax.plot(100 * grid, 1e3 * beverloo(grid, C, k, rho, d), "-", color=colour,
+                    label=f"Beverloo C = {C:.3g}, k = {k:.3g}")
+            model = beverloo(D, C, k, flux["bulk_density"].values[members],
+                             flux["mean_diameter"].values[members])
+            res.errorbar(100 * D, (V - model) / model * 100, yerr=1.96 * 100 * se / model,
+                         fmt="o", color=colour, capsize=3)
+    res.axhline(0, color="grey", linewidth=0.8)
+    ax.set_ylabel("mass flux V (g s⁻¹)")
+    ax.set_title("Mass flux and 2D Beverloo fit V = C ρ_b √g (D − k d)^{3/2}\n"
+                 "(bars: 95 % from realization bootstrap; ρ_b, d measured)", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    res.set_xlabel("outlet width D (cm)")
+    res.set_ylabel("residual (%)")
+    res.grid(alpha=0.3)
+    return fig
+
+
+def beverloo_k(fit: xr.Dataset) -> Figure:
+    """k(θ) (and C(θ)) with 95 % error bars, one series per value of the other axes."""
+    fig = Figure(figsize=(8, 3.8), layout="constrained")
+    ax_k, ax_c = fig.subplots(1, 2)
+    others = [n for n in fit.coords if n not in ("curve", "wall_angle")
+              and fit[n].dims == ("curve",)]
+    keys = [tuple(data.plain(fit[o].values[c]) for o in others) for c in range(fit.sizes["curve"])]
+    for colour, key in zip(_colours(len(set(keys))), dict.fromkeys(keys)):
+        members = [c for c in range(fit.sizes["curve"]) if keys[c] == key]
+        theta = fit["wall_angle"].values[members]
+        order = np.argsort(theta)
+        label = ", ".join(f"{o} = {v}" for o, v in zip(others, key)) or "fit"
+        for ax, name in ((ax_k, "k"), (ax_c, "C")):
+            values = fit[name].values[members][order]
+            errors = 1.96 * fit[f"{name}_se"].values[members][order]
+            ax.errorbar(theta[order], values, yerr=errors, fmt="o-", color=colour, capsize=3,
+                        label=label)
+    ax_k.set_xlabel("wall angle θ (°)")
+    ax_k.set_ylabel("Beverloo k")
+    ax_k.set_title("k(θ) (bars: 95 %)", fontsize=10)
+    ax_c.set_xlabel("wall angle θ (°)")
+    ax_c.set_ylabel("Beverloo C")
+    ax_c.set_title("C(θ) (bars: 95 %)", fontsize=10)
+    for ax in (ax_k, ax_c):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def grains_remaining(ds: xr.Dataset, max_lines: int = 8) -> Figure:
+    """N(t) of a few realizations per point, coloured by outlet width."""
+    fig = Figure(figsize=(7.5, 5))
+    ax = fig.add_subplot()
+    pts = data.points(ds)
+    t = ds["sample_time"].values if "sample_time" in ds else np.zeros(0)
+    widths = np.unique(pts["outlet_width"].values)
+    colour_of = dict(zip(widths, _colours(widths.size)))
+    labelled = set()
+    for i, point in enumerate(pts["point"].values):
+        for k in data.tasks_of_point(ds, point)[:max_lines]:
+            n = ds["grains_remaining"].values[k].astype(float)
+            end = float(ds["end_time"].values[k])
+            keep = (n >= 0) & (t <= end)
+            D = float(pts["outlet_width"].values[i])
+            label = f"D = {100 * D:.3g} cm" if D not in labelled else None
+            labelled.add(D)
+            ax.plot(t[keep], n[keep], color=colour_of[D], linewidth=0.8, alpha=0.7, label=label)
+    ax.set_xlabel("time since opening t (s)")
+    ax.set_ylabel("grains in the hopper N(t)")
+    ax.set_title("Discharge curves (flat steps: jams and shakes)", fontsize=10)
+    if labelled:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def convergence(hist: xr.Dataset, target: float) -> Figure:
+    """Relative standard error against core-hours for each headline statistic."""
+    stats_ = list(hist["statistic"].values)
+    fig = Figure(figsize=(9, 6.5), layout="constrained")
+    axes = fig.subplots(2, 2, squeeze=False).flat
+    titles = {"mean_survival": "mean survival time", "jam_probability": "jam probability",
+              "mass_flux": "mass flux", "empty_time": "empty time"}
+    # Colour by outlet width, line style by curve (wall angle and other axes).
+    widths = np.unique(hist["outlet_width"].values)
+    colour_of = dict(zip(widths, _colours(widths.size)))
+    groups = data.group_points(hist)
+    style_of = {}
+    for g, members in enumerate(groups):
+        for i in members:
+            style_of[i] = ("-", "--", ":", "-.")[g % 4]
+    for ax, name in zip(axes, stats_):
+        drawn = False
+        for i in range(hist.sizes["point"]):
+            x = hist["core_hours"].values[i]
+            y = hist["relative_error"].sel(statistic=name).values[i]
+            ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+            if ok.sum() == 0:
+                continue
+            ax.plot(x[ok], y[ok], marker="o", linestyle=style_of[i],
+                    color=colour_of[hist["outlet_width"].values[i]], markersize=3, linewidth=1)
+            drawn = True
+        if drawn:
+            lims = ax.get_xlim()
+            ax.axhline(target, color="grey", linestyle=":")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlim(lims)
+        else:
+            ax.text(0.5, 0.5, "not yet defined", ha="center", transform=ax.transAxes)
+        ax.set_title(titles.get(name, name), fontsize=10)
+        ax.set_xlabel("core-hours spent at the point (h)")
+        ax.set_ylabel("relative standard error")
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle("Error against run time (∝ 1/√core-hours expected)", fontsize=11)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=colour_of[w], marker="o", label=f"D = {100 * w:.3g} cm")
+               for w in widths]
+    handles += [Line2D([], [], color="k", linestyle=("-", "--", ":", "-.")[g % 4],
+                       label=_curve_label(hist, members) or "all")
+                for g, members in enumerate(groups)]
+    handles.append(Line2D([], [], color="grey", linestyle=":", label=f"target {100 * target:g} %"))
+    fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncols=6)
+    return fig
+
+
+def field_maps(avg: xr.Dataset, i: int, outline: list[np.ndarray]) -> Figure:
+    """Mean and fluctuation of |v|, v_x, v_y and pressure of one point over the hopper."""
+    fig = Figure(figsize=(13, 6.5), layout="constrained")
+    axes = fig.subplots(2, 4, squeeze=False)
+    x = avg["field_x"].values[i]
+    y = avg["field_y"].values[i]
+    for col, (q, (units, label)) in enumerate(fields_mod.QUANTITIES.items()):
+        for row, stat in enumerate(("mean", "std")):
+            ax = axes[row, col]
+            values = avg[f"{q}_{stat}"].values[i]
+            diverging = q in ("vx", "vy") and stat == "mean"
+            if diverging:
+                bound = np.nanmax(np.abs(values)) if np.isfinite(values).any() else 1.0
+                kwargs = dict(cmap="RdBu_r", vmin=-bound, vmax=bound)
+            else:
+                kwargs = dict(cmap="viridis")
+            mesh = ax.pcolormesh(x, y, values, shading="nearest", **kwargs)
+            for line in outline:
+                ax.plot(line[:, 0], line[:, 1], color="k", linewidth=1.5)
+            unit_text = "mg" if q == "pressure" else "m s⁻¹"
+            what = "mean" if stat == "mean" else "fluctuation"
+            fig.colorbar(mesh, ax=ax, shrink=0.55, aspect=12, label=f"{label} ({unit_text})")
+            ax.set_title(f"{what} of {label}", fontsize=9)
+            ax.set_aspect("equal")
+            ax.set_xlabel("x (m)", fontsize=8)
+            ax.set_ylabel("y (m)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    n = int(avg["n_field_realizations"].values[i])
+    fig.suptitle(f"Coarse-grained fields, {data.describe_point(avg, i)} "
+                 f"({n} realizations; fluctuation: s.d. of 1/100 s window averages)",
+                 fontsize=10)
+    return fig

@@ -1,0 +1,541 @@
+"""The campaign report: ``<output>/report/`` with figures, tables, fit parameters and a page.
+
+``campaign report <output>`` calls :func:`write_report`; ``python -m analysis.report <output>``
+does the same. The report reads ``<output>/campaign.nc`` and writes
+
+- figures as PNG and PDF (survival curves, mean survival, jam probability, jam rate against
+  time and grains remaining, flux with the Beverloo fit, k(θ), N(t), error against
+  core-hours, field maps when recorded);
+- tables as CSV and Markdown (per point, and pivoted like the seed paper's tables);
+- ``fits.json``: every fitted parameter with its uncertainty (NaN written as null, infinite
+  bounds as the strings "inf"/"-inf");
+- ``index.html``: all of it, with a short text saying what the data do and do not support.
+
+It works on a partly finished campaign: failed and pending tasks are counted and listed, and
+every estimator uses the finished realizations only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html as html_lib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import (convergence, data, fields, figures, flux, jamprob, jamrate, survival, tables)
+
+REPORT_DIR = "report"
+
+
+def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
+                 n_resamples: int = 499, seed: int = 0, max_field_maps: int = 4) -> Path:
+    """Write the report of the campaign in ``output_dir`` and return the report directory.
+
+    Parameters
+    ----------
+    output_dir : str or Path
+        Campaign output directory holding ``campaign.nc``.
+    confidence : float
+        Level of every interval and the significance 1 − confidence of every test.
+    target : float
+        Relative standard error the realization plan aims at.
+    n_resamples : int
+        Bootstrap resamples (survival goodness of fit, flux errors).
+    seed : int
+        Seed of the bootstrap resampling, so that a report is reproducible.
+    max_field_maps : int
+        Field maps drawn at most (each curve's smallest and largest outlet first); the
+        averaged fields of every point go to ``fields.nc`` regardless.
+
+    Returns
+    -------
+    pathlib.Path
+        ``<output_dir>/report``.
+    """
+    output_dir = Path(output_dir)
+    ds = data.open_campaign(output_dir)
+    return build_report(ds, output_dir / REPORT_DIR, confidence=confidence, target=target,
+                        n_resamples=n_resamples, seed=seed, max_field_maps=max_field_maps)
+
+
+def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target: float = 0.05,
+                 n_resamples: int = 499, seed: int = 0, max_field_maps: int = 4) -> Path:
+    """Write the report of an in-memory campaign dataset into ``report_dir``."""
+    report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    page = _Page(ds)
+    pts = data.points(ds)
+    counts = data.status_counts(ds)
+    n_finished = int(data.finished_mask(ds).values.sum())
+    fits: dict = {"campaign": _campaign_info(ds, counts), "confidence": confidence}
+
+    page.section("Campaign", _status_text(ds, counts, pts))
+    page.table(report_dir, "tasks_per_point",
+               tables.flat(pts, ["n_tasks", "n_finished"]), "Realizations per grid point")
+    if n_finished == 0:
+        page.para("No realization has finished yet: there is nothing to analyse.")
+        return page.write(report_dir, fits)
+
+    # --- survival -----------------------------------------------------------------------
+    surv = survival.fit(ds, confidence=confidence, n_resamples=n_resamples, seed=seed)
+    fits["survival"] = _records(surv)
+    page.section("Survival times", _survival_text(surv, confidence))
+    page.table(report_dir, "survival", tables.flat(surv, [
+        "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
+        "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
+        "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_pvalue",
+        "r2_log_survival", "verdict"]), "Survival statistics per grid point (times in s)")
+    for across in _across_axes(pts):
+        for name, err, caption in (
+                ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),
+                ("mean_survival_algebraic", "mean_survival_algebraic_se",
+                 "algebraic mean survival time (s), as in the seed paper"),
+                ("jams_per_realization", None, "jams per realization")):
+            for label, frame in tables.pivot(surv, name, across, err).items():
+                page.table(report_dir, f"{name}_by_{across}{_suffix(label)}", frame,
+                           f"{caption}{'; ' + label if label else ''}", index=True)
+    page.figure(report_dir, "mean_survival", figures.mean_survival(surv),
+                "Mean survival time against outlet width. The algebraic mean drops the "
+                "censored final intervals and is biased low where realizations see few jams.")
+    km_cache: dict[int, xr.Dataset] = {}
+
+    def km_of(point):
+        if point not in km_cache:
+            km_cache[point] = survival.kaplan_meier(ds, point, confidence)
+        return km_cache[point]
+
+    for c, members in enumerate(data.group_points(pts)):
+        if np.nansum(surv["n_jams"].values[members]) == 0:
+            continue
+        page.figure(report_dir, f"survival_curve{c}",
+                    figures.survival_curves(ds, surv, members, km_of),
+                    "Survival functions (log scale): a straight line is an exponential law.")
+
+    # --- jam rate against time and grains --------------------------------------------------
+    page.section("Jam rate against elapsed time and grains remaining", "")
+    rate_texts = []
+    fits["jam_rate"] = {}
+    for axis in ("time", "grains"):
+        rate = jamrate.fit(ds, axis, confidence=confidence)
+        fits["jam_rate"][axis] = _records(rate.drop_dims("bin"))
+        rate_texts.append(_rate_text(rate, axis, confidence))
+        page.table(report_dir, f"jam_rate_{axis}", tables.flat(rate, [
+            "constant_rate", "pvalue_any", "trend", "trend_se", "pvalue_trend", "verdict"]),
+            f"Constant-rate tests against {'elapsed time' if axis == 'time' else 'grains remaining'}"
+            f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
+        page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
+                    "Jams per second of flow in bins of equal flowing time.")
+    page.para(" ".join(rate_texts))
+
+    # --- jam probability ---------------------------------------------------------------------
+    prob_points = jamprob.per_point(ds, confidence)
+    prob_fit = jamprob.fit(ds, confidence)
+    fits["jam_probability"] = {"points": _records(prob_points),
+                               "curves": _records_2d(prob_fit),
+                               "diameter": prob_fit.attrs["diameter"]}
+    page.section("Jam probability against outlet width", _jamprob_text(prob_points, prob_fit))
+    page.table(report_dir, "jam_probability", tables.flat(prob_points, [
+        "n_realizations", "n_jams", "grains_discharged", "jam_probability",
+        "jam_probability_low", "jam_probability_high", "jams_per_hopper"]),
+        "Jam probability per grain discharged (exact 95 % bounds)")
+    page.table(report_dir, "jam_probability_fits", _jamprob_frame(prob_fit),
+               "Poisson GLM fits, x = D/d: exponential p = exp(α − a x), gaussian "
+               "p = exp(α − b x²); D* where one jam per hopper-full is expected")
+    page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit),
+                "Jams per grain discharged; triangles are upper bounds at points without jams.")
+
+    # --- flux -----------------------------------------------------------------------------
+    flux_points = flux.per_point(ds, confidence, n_resamples=max(n_resamples, 199), seed=seed)
+    flux_fit = flux.fit(ds, flux_points, confidence)
+    fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
+        flux_fit.drop_vars("curve_points"), dim="curve"), "rule": flux_points.attrs["rule"]}
+    page.section("Mass flux and the Beverloo law", _flux_text(flux_fit))
+    page.table(report_dir, "mass_flux", tables.flat(flux_points, [
+        "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
+        "bulk_density", "mean_diameter"]),
+        "Mass flux per point (kg s⁻¹; realization bootstrap), measured ρ_b (kg m⁻²) and d (m)")
+    page.table(report_dir, "beverloo", _curve_frame(flux_fit, [
+        "n_widths", "C", "C_se", "k", "k_se", "cov_Ck", "chi2_reduced", "fit_pvalue",
+        "exponent", "exponent_se", "verdict"]), "2D Beverloo fits per curve")
+    page.figure(report_dir, "mass_flux", figures.flux_beverloo(flux_points, flux_fit),
+                "Steady mass flux: exits between the 10 % and 90 % quantiles, shaking excluded.")
+    if np.isfinite(flux_fit["k"].values).any():
+        page.figure(report_dir, "beverloo_k", figures.beverloo_k(flux_fit),
+                    "Beverloo k and C against wall angle.")
+
+    # --- empty time and other axes ----------------------------------------------------------
+    empty = tables.empty_time(ds)
+    fits["empty_time"] = _records(empty)
+    page.section("Empty time", "Time to empty the hopper, shaking time excluded, over the "
+                 "realizations that emptied.")
+    page.table(report_dir, "empty_time", tables.flat(empty), "Empty time per grid point (s)")
+    for across in _across_axes(pts):
+        for label, frame in tables.pivot(empty, "empty_time", across, "empty_time_se").items():
+            page.table(report_dir, f"empty_time_by_{across}{_suffix(label)}", frame,
+                       f"mean empty time ± s.e. (s){'; ' + label if label else ''}", index=True)
+    page.figure(report_dir, "grains_remaining", figures.grains_remaining(ds),
+                "Grains in the hopper against time for a few realizations per point.")
+
+    # --- fields --------------------------------------------------------------------------
+    avg = fields.average(ds)
+    if avg is None:
+        page.section("Fields", "This campaign recorded no coarse-grained fields "
+                     "(scene parameter fields = false).")
+    else:
+        avg.to_netcdf(report_dir / "fields.nc")
+        shown = _field_points(avg, max_field_maps)
+        page.section("Fields", "Mean and fluctuation of the coarse-grained fields, pooled over "
+                     "realizations with the time windows as weights. Maps are drawn for the "
+                     f"smallest and largest outlet of each curve ({len(shown)} of "
+                     f"{int((avg['n_field_realizations'].values > 0).sum())} points with "
+                     "fields); all points are in fields.nc.")
+        for i in shown:
+            outline = fields.hopper_outline(data.scene_of_point(ds, pts, i))
+            page.figure(report_dir, f"fields_point{int(pts['point'].values[i])}",
+                        figures.field_maps(avg, i, outline), data.describe_point(pts, i))
+
+    # --- convergence -------------------------------------------------------------------------
+    plan = convergence.plan(ds, target)
+    hist = convergence.history(ds)
+    fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
+    page.section("Error against run time", _convergence_text(plan, target))
+    page.table(report_dir, "convergence", _plan_frame(plan),
+               f"Relative standard errors and realizations needed for {100 * target:g} %")
+    page.figure(report_dir, "convergence", figures.convergence(hist, target),
+                "Relative standard error of each headline statistic against core-hours.")
+    return page.write(report_dir, fits)
+
+
+def _field_points(avg, limit):
+    """Positions of the points whose fields are drawn: each curve's smallest and largest D."""
+    chosen = []
+    for members in data.group_points(avg):
+        members = [i for i in members if avg["n_field_realizations"].values[i] > 0]
+        for i in (members[:1] + members[-1:]) if members else []:
+            if i not in chosen:
+                chosen.append(i)
+    return chosen[:limit]
+
+
+# --- text ------------------------------------------------------------------------------------
+
+def _status_text(ds, counts, pts) -> str:
+    total = int(sum(counts.values()))
+    finished = sum(v for k, v in counts.items() if k in data.FINISHED_STATUSES)
+    parts = [f"{finished} of {total} realizations have finished "
+             f"({', '.join(f'{v} {k}' for k, v in sorted(counts.items()))}) over "
+             f"{pts.sizes['point']} grid points."]
+    if counts.get("failed"):
+        errors = ds["error"].values[ds["status"].values.astype(str) == "failed"].astype(str)
+        unique, n = np.unique(errors, return_counts=True)
+        listed = "; ".join(f"{c}× “{e or 'no message'}”" for e, c in zip(unique, n))
+        parts.append(f"Failed tasks: {listed}. Failed and pending tasks are left out of every "
+                     "statistic; if failures depend on the physics (e.g. small outlets), the "
+                     "statistics of those points are biased.")
+    if counts.get("pending"):
+        parts.append(f"{counts['pending']} tasks are pending: the numbers will change.")
+    singles = int((pts["n_finished"].values == 1).sum())
+    if singles:
+        parts.append(f"{singles} grid points have a single finished realization: no "
+                     "realization-level error is defined there.")
+    return " ".join(parts)
+
+
+def _survival_text(surv, confidence) -> str:
+    n = surv.sizes["point"]
+    min_jams = surv.attrs["min_jams"]
+    verdicts = surv["verdict"].values.astype(str)
+    judged = [i for i in range(n) if surv["n_jams"].values[i] >= min_jams]
+    exp_ok = [i for i in judged if verdicts[i].startswith("consistent")]
+    few = [i for i in range(n) if 0 < surv["n_jams"].values[i] < min_jams]
+    none = [i for i in range(n) if surv["n_jams"].values[i] == 0
+            and surv["n_realizations"].values[i] > 0]
+    text = [f"{len(judged)} of {n} points have at least {min_jams} jams; at "
+            f"{len(exp_ok)} of them the survival times are consistent with an exponential law "
+            f"(a Poisson process) at the {100 * (1 - confidence):g} % level."]
+    rejected = [i for i in judged if i not in exp_ok]
+    if rejected:
+        text.append("Not exponential: " + "; ".join(
+            f"{data.describe_point(surv, i)} ({verdicts[i][len('not exponential: '):]})"
+            for i in rejected) + ".")
+    if few:
+        text.append("Too few jams to decide: " + "; ".join(
+            f"{data.describe_point(surv, i)} ({int(surv['n_jams'].values[i])})" for i in few)
+                    + ". Their means are given with exact but wide intervals.")
+    if none:
+        text.append("No jams at " + "; ".join(data.describe_point(surv, i) for i in none)
+                    + ": only a lower bound on the mean survival time.")
+    ratio = surv["mean_survival_algebraic"].values / surv["mean_survival"].values
+    biased = [i for i in range(n) if np.isfinite(ratio[i])
+              and surv["mean_survival_algebraic"].values[i] < surv["mean_survival_low"].values[i]]
+    if biased:
+        text.append(f"At {len(biased)} points the algebraic mean (the seed paper's) lies below "
+                    "the interval of the censored estimate: dropping each realization's final "
+                    "uncensored interval biases it low.")
+    tests = np.isfinite(surv["gof_pvalue"].values).sum()
+    if tests > 1:
+        text.append(f"With {tests} points tested, about {(1 - confidence) * tests:.1f} "
+                    "rejections are expected by chance alone.")
+    return " ".join(text)
+
+
+def _rate_text(rate, axis, confidence) -> str:
+    what = "elapsed time" if axis == "time" else "grains remaining"
+    p = np.fmin(rate["pvalue_trend"].values, rate["pvalue_any"].values)
+    judged = np.isfinite(p) & (np.nansum(rate["n_jams"].values, axis=1)
+                               >= rate.attrs["min_jams"])
+    rejected = [i for i in range(rate.sizes["point"]) if judged[i] and p[i] < 1 - confidence]
+    text = (f"Against {what}: {int(judged.sum())} points have enough jams to test a constant "
+            f"rate; it is rejected at {len(rejected)}")
+    if rejected:
+        text += " (" + "; ".join(data.describe_point(rate, i) for i in rejected) + ")"
+    return text + "."
+
+
+def _jamprob_text(points, fit) -> str:
+    text = []
+    for c in range(fit.sizes["curve"]):
+        label = ", ".join(f"{n} = {data.plain(fit[n].values[c])}" for n in fit.coords
+                          if n not in ("curve", "law") and fit[n].dims == ("curve",))
+        verdict = str(fit["verdict"].values[c])
+        best = str(fit["preferred_law"].values[c])
+        line = f"{label or 'All points'}: {verdict}."
+        if best:
+            d = fit["critical_width"].sel(law=best).values[c]
+            lo = fit["critical_width_low"].sel(law=best).values[c]
+            hi = fit["critical_width_high"].sel(law=best).values[c]
+            n0 = fit["hopper_grains"].values[c]
+            if np.isfinite(d):
+                hi_text = f"{100 * hi:.3g}" if np.isfinite(hi) else "unbounded"
+                lo_text = f"{100 * lo:.3g}" if np.isfinite(lo) else "unbounded"
+                line += (f" One jam per hopper-full ({int(n0)} grains) is expected at "
+                         f"D* = {100 * d:.3g} cm [{lo_text}, {hi_text}] ({best} law)"
+                         + (", an extrapolation beyond the widths run"
+                            if d > points["outlet_width"].max() or d < points["outlet_width"].min()
+                            else "") + ".")
+        text.append(line)
+    zero = points["n_jams"].values == 0
+    zero &= points["grains_discharged"].values > 0
+    if zero.any():
+        text.append(f"{int(zero.sum())} points had no jam; that bounds the jam probability "
+                    "from above but does not show a critical width D_c beyond which no jam "
+                    "occurs: a law that keeps falling predicts the same zero counts.")
+    return " ".join(text)
+
+
+def _flux_text(fit) -> str:
+    lines = []
+    for c in range(fit.sizes["curve"]):
+        label = ", ".join(f"{n} = {data.plain(fit[n].values[c])}" for n in fit.coords
+                          if n != "curve" and fit[n].dims == ("curve",))
+        lines.append(f"{label}: {fit['verdict'].values[c]}.")
+    return ("Beverloo fits use the measured bulk density and mean diameter of each point's "
+            "packings. " + " ".join(lines))
+
+
+def _convergence_text(plan, target) -> str:
+    more = plan["more_core_hours"].values
+    if not np.isfinite(more).any():
+        return ("Relative errors are not yet defined (no jams, or single realizations): run "
+                "more realizations.")
+    worst = np.unravel_index(np.nanargmax(more), more.shape)
+    stat = str(plan["statistic"].values[worst[1]])
+    return (f"For a {100 * target:g} % relative error in every statistic the most expensive "
+            f"point is {data.describe_point(plan, worst[0])}, where {stat.replace('_', ' ')} "
+            f"needs about {int(plan['more_realizations'].values[worst])} more realizations "
+            f"({more[worst]:.3g} core-hours). Statistics driven by jams at large outlets "
+            "converge slowest: their error is 1/√(number of jams).")
+
+
+# --- tables -------------------------------------------------------------------------------
+
+def _jamprob_frame(fit):
+    import pandas as pd
+
+    rows = []
+    for c in range(fit.sizes["curve"]):
+        for law in fit["law"].values:
+            f = fit.sel(law=law).isel(curve=c)
+            row = {n: data.plain(fit[n].values[c]) for n in fit.coords
+                   if n not in ("curve", "law") and fit[n].dims == ("curve",)}
+            row.update({"law": str(law), "jams": float(fit["n_jams"].values[c]),
+                        "α": float(f["intercept"]), "α s.e.": float(f["intercept_se"]),
+                        "a or b": float(f["coefficient"]), "a or b s.e.": float(f["coefficient_se"]),
+                        "ΔAIC": float(f["delta_aic"]), "LR p vs quadratic": float(f["lr_pvalue"]),
+                        "dispersion": float(f["dispersion"]),
+                        "D* (cm)": 100 * float(f["critical_width"]),
+                        "D* low (cm)": 100 * float(f["critical_width_low"]),
+                        "D* high (cm)": 100 * float(f["critical_width_high"]),
+                        "verdict": str(fit["verdict"].values[c])})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _curve_frame(fit, variables):
+    import pandas as pd
+
+    frame = pd.DataFrame({"curve": fit["curve"].values})
+    for n in fit.coords:
+        if n != "curve" and fit[n].dims == ("curve",):
+            frame[tables.LABELS.get(str(n), str(n))] = fit[n].values
+    for v in variables:
+        frame[v] = fit[v].values
+    return frame
+
+
+def _plan_frame(plan):
+    frame = tables.flat(plan, ["n_realizations", "core_hours"])
+    for s in plan["statistic"].values:
+        frame[f"{s} rel. error"] = plan["relative_error"].sel(statistic=s).values
+        frame[f"{s} realizations needed"] = plan["realizations_needed"].sel(statistic=s).values
+    return frame
+
+
+def _across_axes(pts):
+    names = [n for n in data.grid_parameters_of_points(pts) if n != "outlet_width"]
+    return names or ["wall_angle"]
+
+
+def _suffix(label: str) -> str:
+    if not label:
+        return ""
+    safe = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in label)
+    return "__" + safe.strip("_")
+
+
+# --- JSON -------------------------------------------------------------------------------------
+
+def _json_value(v):
+    v = data.plain(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return None
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+    if isinstance(v, np.ndarray):
+        return [_json_value(x) for x in v.tolist()]
+    return v
+
+
+def _records(result: xr.Dataset, dim: str = "point") -> list[dict]:
+    names = [n for n in list(result.coords) + list(result.data_vars)
+             if result[n].dims == (dim,)]
+    return [{str(n): _json_value(result[n].values[i]) for n in names}
+            for i in range(result.sizes[dim])]
+
+
+def _records_2d(result: xr.Dataset, dims=("curve", "law")) -> list[dict]:
+    outer, inner = dims
+    out = []
+    for i in range(result.sizes[outer]):
+        record = {str(n): _json_value(result[n].values[i]) for n in result.coords
+                  if result[n].dims == (outer,)}
+        record.update({str(n): _json_value(result[n].values[i]) for n in result.data_vars
+                       if result[n].dims == (outer,)})
+        for j, key in enumerate(result[inner].values):
+            record[str(key)] = {str(n): _json_value(result[n].values[i, j])
+                                for n in result.data_vars if result[n].dims == dims}
+        out.append(record)
+    return out
+
+
+def _campaign_info(ds, counts):
+    keys = ("campaign_name", "hopperflow_version", "git_commit", "started", "finished",
+            "root_seed", "host", "grid_sha256")
+    return {"status_counts": counts,
+            **{k: _json_value(ds.attrs[k]) for k in keys if k in ds.attrs}}
+
+
+# --- the page -----------------------------------------------------------------------------------
+
+class _Page:
+    """Collects sections, tables and figures, and writes index.html and fits.json."""
+
+    def __init__(self, ds):
+        self.parts: list[str] = []
+        self.title = f"Campaign report: {ds.attrs.get('campaign_name', 'hopperflow')}"
+        self.provenance = {k: ds.attrs[k] for k in (
+            "campaign_name", "git_commit", "hopperflow_version", "started", "finished", "host")
+            if k in ds.attrs}
+
+    def section(self, title, text):
+        self.parts.append(f"<h2>{_esc(title)}</h2>")
+        if text:
+            self.para(text)
+
+    def para(self, text):
+        self.parts.append(f"<p>{_esc(text)}</p>")
+
+    def table(self, directory, name, frame, caption, index=False):
+        tables_dir = directory / "tables"
+        tables_dir.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(tables_dir / f"{name}.csv", index=index)
+        (tables_dir / f"{name}.md").write_text(f"{caption}\n\n" + tables.markdown(frame, index),
+                                               encoding="utf-8")
+        self.parts.append(
+            f"<details><summary>{_esc(caption)} "
+            f"(<a href='tables/{name}.csv'>CSV</a>, <a href='tables/{name}.md'>Markdown</a>)"
+            f"</summary>{tables.html(frame, index)}</details>")
+
+    def figure(self, directory, name, fig, caption):
+        figures.save(fig, directory / "figures", name)
+        self.parts.append(
+            f"<figure><img src='figures/{name}.png' alt='{_esc(caption)}'>"
+            f"<figcaption>{_esc(caption)} (<a href='figures/{name}.pdf'>PDF</a>)"
+            f"</figcaption></figure>")
+
+    def write(self, directory, fits) -> Path:
+        (directory / "fits.json").write_text(json.dumps(fits, indent=1, allow_nan=False,
+                                                        default=_json_value), encoding="utf-8")
+        meta = ", ".join(f"{k}: {v}" for k, v in self.provenance.items())
+        body = "\n".join(self.parts)
+        page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{_esc(self.title)}</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1100px; margin: 2em auto; line-height: 1.45; }}
+img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
+figcaption {{ font-size: 0.9em; color: #444; }}
+table {{ border-collapse: collapse; font-size: 0.8em; margin: 0.5em 0; }}
+td, th {{ border: 1px solid #ccc; padding: 2px 6px; text-align: right; }}
+summary {{ cursor: pointer; margin: 0.4em 0; }}
+</style></head><body>
+<h1>{_esc(self.title)}</h1>
+<p><small>{_esc(meta)}. Fit parameters: <a href="fits.json">fits.json</a>;
+tables: <code>tables/</code>; figures (PNG, PDF): <code>figures/</code>.</small></p>
+{body}
+</body></html>
+"""
+        (directory / "index.html").write_text(page, encoding="utf-8")
+        return directory
+
+
+def _esc(text) -> str:
+    return html_lib.escape(str(text), quote=True)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m analysis.report",
+                                     description="Write <output>/report/ from <output>/campaign.nc")
+    parser.add_argument("output", help="campaign output directory")
+    parser.add_argument("--confidence", type=float, default=0.95)
+    parser.add_argument("--target", type=float, default=0.05,
+                        help="target relative standard error for the realization plan")
+    parser.add_argument("--resamples", type=int, default=499)
+    args = parser.parse_args(argv)
+    try:
+        path = write_report(args.output, confidence=args.confidence, target=args.target,
+                            n_resamples=args.resamples)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(path / "index.html")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
