@@ -20,7 +20,7 @@ from numba import njit
 
 @njit(cache=True, inline="always")
 def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mbar,
-                  kn, kt, gamma_n, mu, xi_x, xi_y, dt, friction, history):
+                  kn, kt, gamma_n, mu, xi_x, xi_y, dt, friction, history, damped):
     """Force on disk i from disk j, which overlap (|r_i − r_j| < r_i + r_j; the caller checks).
 
     Parameters
@@ -30,7 +30,8 @@ def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mb
     mbar : reduced mass, kg (the grain's own mass against a wall particle).
     kn, kt : N/m.   gamma_n : 1/s.   mu : friction coefficient.
     xi_x, xi_y : tangential spring before this step, m.   dt : time step, s.
-    friction, history : whether tangential forces act and whether a spring is kept.
+    friction, history, damped : whether tangential forces act, whether a spring is kept, and
+        whether γ_n > 0 (e < 1); without them that work is skipped.
 
     Returns
     -------
@@ -44,10 +45,11 @@ def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mb
     nx = dx * inv_r
     ny = dy * inv_r
     overlap = radius_i + radius_j - r
-    vn = dvx * nx + dvy * ny
-    fn = kn * overlap - gamma_n * mbar * vn
-    if fn < 0.0:
-        fn = 0.0
+    fn = kn * overlap
+    if damped:
+        fn -= gamma_n * mbar * (dvx * nx + dvy * ny)
+        if fn < 0.0:
+            fn = 0.0
     fx = fn * nx
     fy = fn * ny
     n_cross_ft = 0.0

@@ -48,6 +48,8 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     wall_friction = iprm[L.I_WALL_FRICTION] == 1
     history = iprm[L.I_HISTORY] == 1
     fields = iprm[L.I_FIELDS] == 1
+    damped = gamma_n > 0.0
+    wall_damped = gamma_w > 0.0
     disp_x = fs[L.F_DISP_X]
     disp_y = fs[L.F_DISP_Y]
     wvx = fs[L.F_WVEL_X]
@@ -81,8 +83,6 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
                     pair_xi[k, 0] = 0.0
                     pair_xi[k, 1] = 0.0
                 continue
-            mi = mass[i]
-            mj = mass[j]
             sx = 0.0
             sy = 0.0
             if history:
@@ -91,8 +91,8 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             fx, fy, ncf, fn, overlap, sx, sy = contact_force(
                 dx, dy, r2,
                 (x[i, 1, 0] - x[j, 1, 0]) * inv_dt, (x[i, 1, 1] - x[j, 1, 1]) * inv_dt,
-                ri, rj, phi[i, 1] * inv_dt, phi[j, 1] * inv_dt, mi * mj / (mi + mj),
-                kn, kt, gamma_n, mu, sx, sy, dt, friction, history)
+                ri, rj, phi[i, 1] * inv_dt, phi[j, 1] * inv_dt, 1.0 / (inv_mass[i] + inv_mass[j]),
+                kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
             if history:
                 pair_xi[k, 0] = sx
                 pair_xi[k, 1] = sy
@@ -105,10 +105,10 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             if fields:
                 normal_load[i] += fn
                 normal_load[j] += fn
-            frac = overlap / (2.0 * min(ri, rj))
-            if frac > worst:
-                worst = frac
-                if frac > limit:
+            d_min = 2.0 * min(ri, rj)
+            if overlap > worst * d_min:  # rare: divide only when the record is broken
+                worst = overlap / d_min
+                if worst > limit:
                     status = L.ERR_OVERLAP
         for k in range(wpair_start[i], wpair_start[i + 1]):
             w = wpair_j[k]
@@ -129,7 +129,7 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             fx, fy, ncf, fn, overlap, sx, sy = contact_force(
                 dx, dy, r2, x[i, 1, 0] * inv_dt - wvx, x[i, 1, 1] * inv_dt - wvy,
                 ri, r_w, phi[i, 1] * inv_dt, 0.0, mass[i],
-                kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history)
+                kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
             if history:
                 wpair_xi[k, 0] = sx
                 wpair_xi[k, 1] = sy
@@ -138,10 +138,10 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             ti -= ri * ncf
             if fields:
                 normal_load[i] += fn
-            frac = overlap / (2.0 * min(ri, r_w))
-            if frac > worst:
-                worst = frac
-                if frac > limit:
+            d_min = 2.0 * min(ri, r_w)
+            if overlap > worst * d_min:
+                worst = overlap / d_min
+                if worst > limit:
                     status = L.ERR_OVERLAP
         force[i, 0] += fxi
         force[i, 1] += fyi

@@ -8,8 +8,10 @@ same storage, so velocities are always ``x[i, 1]/Δt`` and accelerations ``2 x[i
   (five values). Corrector coefficients (19/90, 3/4, 1, 1/2, 1/12), the set Gear recommends
   when forces depend on velocity (Allen & Tildesley, Computer Simulation of Liquids, App. E;
   19/120 replaces 19/90 for velocity-independent forces). Slots 3 and 4 are only used here.
-- "verlet": velocity Verlet; the damping forces see the half-step velocity v(t + Δt/2), as in
-  LAMMPS's granular pair styles.
+- "verlet": velocity Verlet. Positions are exactly Verlet's; the velocity-dependent (damping
+  and friction) forces see the second-order estimate v(t) + Δt(3a(t) − a(t − Δt))/2 of
+  v(t + Δt) rather than the half-step velocity, whose lag costs about 1.3 % in restitution at
+  e = 0.5, δ = 50 (tests/test_kernel_collisions.py).
 """
 
 from numba import njit
@@ -61,21 +63,31 @@ def gear_correct(x, phi, i, ax, ay, alpha, half_dt2):
 
 @njit(cache=True, inline="always")
 def verlet_predict(x, phi, i):
-    """Half kick with the old acceleration, then drift: x1 = Δt·v(t + Δt/2)."""
-    x[i, 1, 0] += x[i, 2, 0]
-    x[i, 1, 1] += x[i, 2, 1]
-    x[i, 0, 0] += x[i, 1, 0]
-    x[i, 0, 1] += x[i, 1, 1]
+    """Half kick with the old acceleration and drift; then x1 is set provisionally to
+    Δt·[v(t) + Δt(3a(t) − a(t − Δt))/2], the velocity the damping and friction forces see.
+    Slot 3 keeps Δt²/2 · a(t − Δt)."""
+    for d in range(2):
+        x[i, 1, d] += x[i, 2, d]
+        x[i, 0, d] += x[i, 1, d]
+        x[i, 1, d] += 2.0 * x[i, 2, d] - x[i, 3, d]
     phi[i, 1] += phi[i, 2]
     phi[i, 0] += phi[i, 1]
+    phi[i, 1] += 2.0 * phi[i, 2] - phi[i, 3]
 
 
 @njit(cache=True, inline="always")
 def verlet_correct(x, phi, i, ax, ay, alpha, half_dt2):
-    """Second half kick with the new acceleration."""
-    x[i, 2, 0] = ax * half_dt2
-    x[i, 2, 1] = ay * half_dt2
-    x[i, 1, 0] += x[i, 2, 0]
-    x[i, 1, 1] += x[i, 2, 1]
-    phi[i, 2] = alpha * half_dt2
-    phi[i, 1] += phi[i, 2]
+    """Undo the provisional velocity and apply the second half kick with the new
+    acceleration."""
+    new_x = ax * half_dt2
+    new_y = ay * half_dt2
+    new_phi = alpha * half_dt2
+    x[i, 1, 0] += x[i, 3, 0] - 2.0 * x[i, 2, 0] + new_x
+    x[i, 1, 1] += x[i, 3, 1] - 2.0 * x[i, 2, 1] + new_y
+    phi[i, 1] += phi[i, 3] - 2.0 * phi[i, 2] + new_phi
+    x[i, 3, 0] = x[i, 2, 0]
+    x[i, 3, 1] = x[i, 2, 1]
+    phi[i, 3] = phi[i, 2]
+    x[i, 2, 0] = new_x
+    x[i, 2, 1] = new_y
+    phi[i, 2] = new_phi

@@ -98,6 +98,9 @@ class RunResult:
 
 def _kernels():
     # Imported here so that importing kernel (or campaign, analysis) compiles nothing.
+    from .jitcache import ensure_fresh
+
+    ensure_fresh()
     from .engine import advance
     from .neighbours import bin_walls
 

@@ -1,0 +1,147 @@
+"""Free-standing particle systems for validation: grains and wall particles placed by hand.
+
+A :class:`System` uses the same state layout and the same compiled kernels as a hopper
+realization, with the outflow and the jam monitor switched off, so that binary collisions,
+sliding and free fall test exactly the code that campaigns run.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import layout as L
+from . import state as S
+from .scene import GRAVITY, Scene
+
+
+class System:
+    """Grains ``position`` [n, 2] (m) with ``velocity`` [n, 2] (m/s), ``spin`` [n] (rad/s) and
+    ``diameter`` [n] (m), and immobile wall particles at ``wall_position`` [n_wall, 2] (m),
+    with the materials and numerics of ``scene``. ``gravity`` in m/s² along −y."""
+
+    def __init__(self, scene: Scene, position, velocity, diameter, wall_position=None,
+                 spin=None, gravity: float = GRAVITY, lock_rotation: bool = False):
+        position = np.atleast_2d(np.asarray(position, float))
+        n = len(position)
+        velocity = np.broadcast_to(np.asarray(velocity, float), (n, 2))
+        diameter = np.broadcast_to(np.asarray(diameter, float), (n,))
+        wall_position = (np.zeros((0, 2)) if wall_position is None
+                         else np.atleast_2d(np.asarray(wall_position, float)))
+        spin = np.zeros(n) if spin is None else np.broadcast_to(np.asarray(spin, float), (n,))
+        self.scene = scene.replace(n_grains=n)
+        dt = scene.time_step
+        points = np.vstack([position, wall_position]) if len(wall_position) else position
+        lo = points.min(axis=0)
+        hi = points.max(axis=0)
+        span = hi - lo
+        margin = 0.5 * span.max() + 20 * scene.large_diameter
+        centre_x = 0.5 * (lo[0] + hi[0])
+
+        walls = SimpleNamespace(wall_position=wall_position,
+                                is_lid=np.zeros(len(wall_position), bool),
+                                wall_top=hi[1] + margin, incline_top=lo[1])
+
+        st = S.new_state(self.scene, 0)
+        prm, iprm = S._parameters(self.scene, walls, lid_closed=False)
+        # A box around the particles, generous enough for them to move about in.
+        half = 0.5 * span[0] + margin
+        prm[L.P_X_LO], prm[L.P_X_HI] = centre_x - half, centre_x + half
+        prm[L.P_Y_LO], prm[L.P_Y_HI] = lo[1] - margin, hi[1] + margin
+        cell, wcell = prm[L.P_CELL], prm[L.P_WCELL]
+        iprm[L.I_NCX] = int(np.ceil(2 * half / cell))
+        iprm[L.I_NCY] = int(np.ceil((prm[L.P_Y_HI] - prm[L.P_Y_LO]) / cell))
+        iprm[L.I_WNCX] = int(np.ceil(2 * half / wcell))
+        iprm[L.I_WNCY] = int(np.ceil((prm[L.P_Y_HI] - prm[L.P_Y_LO]) / wcell))
+        prm[L.P_SIDE_X] = np.inf
+        prm[L.P_TOP_Y] = np.inf
+        prm[L.P_GRAVITY] = gravity
+        iprm[L.I_LID] = 1  # no outflow, no monitor
+        iprm[L.I_JAM] = 0
+        st["prm"], st["iprm"] = prm, iprm
+        x = np.zeros((n, 5, 2))
+        x[:, 0] = position
+        x[:, 1] = velocity * dt
+        st["x"] = x
+        phi = np.zeros((n, 5))
+        phi[:, 1] = spin * dt
+        st["phi"] = phi
+        st["radius"] = 0.5 * diameter.copy()
+        mass = scene.density * scene.thickness * np.pi * diameter**2 / 4.0
+        st["mass"] = mass
+        st["inv_mass"] = 1.0 / mass
+        st["inv_inertia"] = np.zeros(n) if lock_rotation else 8.0 / (mass * diameter**2)
+        st["x_build"] = position.copy()
+        st["grain_diameter"] = diameter.copy()
+        st["wall_base"] = wall_position.copy()
+        st["is_lid"] = walls.is_lid
+        st["wall_cell_start"] = np.zeros(iprm[L.I_WNCX] * iprm[L.I_WNCY] + 1, np.int64)
+        st["wall_order"] = np.zeros(len(wall_position), np.int64)
+        st["ist"][L.S_N_WALLS] = len(wall_position)
+        self._state = st
+        from .realization import _kernels
+
+        _, bin_walls = _kernels()
+        bin_walls(st["wall_base"], prm, iprm, st["wall_cell_start"], st["wall_order"])
+        self.time = 0.0
+
+    def _order(self):
+        """Rows of the grains by their original index (rebuilds reorder the arrays)."""
+        st = self._state
+        n = st["ist"][L.S_N]
+        order = np.empty(n, np.int64)
+        order[st["grain_id"][:n]] = np.arange(n)
+        return order
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._state["x"][self._order(), 0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._state["x"][self._order(), 1] / self.scene.time_step
+
+    @property
+    def spin(self) -> np.ndarray:
+        return self._state["phi"][self._order(), 1] / self.scene.time_step
+
+    @property
+    def max_overlap_fraction(self) -> float:
+        return float(self._state["fs"][L.F_MAX_OVERLAP])
+
+    def kinetic_energy(self) -> float:
+        st = self._state
+        order = self._order()
+        m = st["mass"][order]
+        v = self.velocity
+        inertia = np.where(st["inv_inertia"][order] > 0, 1.0 / np.where(
+            st["inv_inertia"][order] > 0, st["inv_inertia"][order], 1.0), 0.0)
+        return float(0.5 * (m * (v**2).sum(axis=1)).sum() + 0.5 * (inertia * self.spin**2).sum())
+
+    def step(self, n_steps: int) -> int:
+        """Advance n_steps; return the kernel status (raises on an unstable state)."""
+        from .engine import advance
+
+        st = self._state
+        target = st["ist"][L.S_STEP] + n_steps
+        status = advance(*st.tuples(), target)
+        if status in L.ERRORS:
+            from .realization import KernelError
+
+            raise KernelError(L.ERRORS[status], f"system unstable: {L.ERRORS[status]}")
+        self.time = float(st["ist"][L.S_STEP] * self.scene.time_step)
+        return status
+
+    def forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Contact forces [n, 2] (N) and torques [n] (N m) at the current state, by original
+        index, computed through a fresh neighbour list."""
+        from .engine import compute_forces
+        from .neighbours import rebuild
+
+        st = self._state
+        g, p, w, sc, _, _, prm, iprm, fs, ist = st.tuples()
+        rebuild(g, p, w, prm, iprm, fs, ist)
+        compute_forces(g, p, w, sc, prm, iprm, fs, ist)
+        order = self._order()
+        return st["force"][order].copy(), st["torque"][order].copy()
