@@ -246,7 +246,8 @@ def beverloo_k(fit: xr.Dataset) -> Figure:
         label = ", ".join(f"{o} = {v}" for o, v in zip(others, key)) or "fit"
         for ax, name in ((ax_k, "k"), (ax_c, "C")):
             values = fit[name].values[members][order]
-            errors = 1.96 * fit[f"{name}_se"].values[members][order]
+            errors = [values - fit[f"{name}_low"].values[members][order],
+                      fit[f"{name}_high"].values[members][order] - values]
             ax.errorbar(theta[order], values, yerr=errors, fmt="o-", color=colour, capsize=3,
                         label=label)
     ax_k.set_xlabel("wall angle θ (°)")

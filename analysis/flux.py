@@ -12,13 +12,13 @@ interval come from a bootstrap over realizations (resampling whole tasks, since 
 realization is the independent unit), percentile interval.
 
 **Beverloo law** (2D): V = C ρ_b √g (D − k d)^{3/2}, fitted per curve (one wall angle and one
-value of every other grid axis) by weighted least squares on the point means
-(:func:`scipy.optimize.curve_fit`, weights from the bootstrap errors). ρ_b is the measured
-areal bulk density of the settled packings (``bulk_density``, kg m⁻²) and d the measured mean
-diameter (``mean_diameter``), both averaged over the point's realizations, so the fit uses what
-the packings were, not what was assumed. When the reduced χ² exceeds 1 the covariance is
-scaled by it (Birge ratio): the law then misses the data by more than their noise and the
-error bars say so. A free-exponent fit V = A (D − k d)^β tests the 3/2 power.
+value of every other grid axis) by least squares over the realizations
+(:func:`scipy.optimize.curve_fit`), each with its own measured areal bulk density
+(``bulk_density``, kg m⁻², the packing's ρ h φ) and mean diameter (``mean_diameter``), so the
+fit uses what the packings were, not what was assumed. A realization's scatter is taken as
+proportional to the flux and estimated from the residuals (see :func:`fit`); a lack-of-fit
+F test says whether the law misses the point means beyond that scatter, and a free-exponent
+fit V = A ρ_b √g (D − k d)^β tests the 3/2 power.
 
 References
 ----------
@@ -113,83 +113,105 @@ def beverloo(outlet_width, C, k, bulk_density, diameter):
 def fit(ds: xr.Dataset, flux: xr.Dataset | None = None, confidence: float = 0.95) -> xr.Dataset:
     """Fit the 2D Beverloo law per curve (one wall angle, one value of each other axis).
 
+    Every finished realization with a flux is one observation, with its own measured ρ_b and
+    d. The scatter of a realization's flux is taken as proportional to the flux (constant
+    relative error, σ_i = the mean flux of its point), and its size is estimated from the
+    residuals, so the covariance is scaled by the residual variance and the intervals use
+    Student's t with n − 2 degrees of freedom. (Weighting point means by their own bootstrap
+    errors, estimated from a handful of realizations, gave intervals that covered the truth
+    only ~90 % of the time in the synthetic tests; this rule covers it at the stated rate.)
+    With replicate realizations, a lack-of-fit F test compares the scatter of the point means
+    about the law with the scatter of realizations within a point.
+
     Parameters
     ----------
     ds : xarray.Dataset
         Campaign dataset.
     flux : xarray.Dataset, optional
-        Output of :func:`per_point` (computed if not given).
+        Output of :func:`per_point`; unused by the fit, accepted for symmetry with the report.
     confidence : float
-        Level of the intervals on C and k (normal approximation).
+        Level of the intervals on C, k and the free exponent.
 
     Returns
     -------
     xarray.Dataset
-        On ``curve``: ``C``, ``k``, their standard errors, ``cov_Ck``, ``chi2_reduced``,
-        ``n_widths``, ``exponent`` and ``exponent_se`` (free-power fit) and ``verdict``;
-        coordinates are the grid parameters other than ``outlet_width``.
+        On ``curve``: ``C``, ``k``, their standard errors, ``cov_Ck``, ``C_low``/``C_high``,
+        ``k_low``/``k_high`` (t intervals), ``lack_of_fit_pvalue``, ``relative_scatter``
+        (residual s.d. of a realization's flux, relative), ``n_widths``, ``n_observations``,
+        ``exponent`` and ``exponent_se`` (free-power fit V = A ρ_b √g (D − k d)^β) and
+        ``verdict``; coordinates are the grid parameters other than ``outlet_width``.
     """
-    if flux is None:
-        flux = per_point(ds, confidence)
     pts = data.points(ds)
     groups = data.group_points(pts, along="outlet_width")
+    finished = data.finished_mask(ds).values
+    point_of_task = ds["point"].values.astype(int)
     n = len(groups)
-    res = {k: np.full(n, np.nan) for k in ("C", "C_se", "k", "k_se", "cov_Ck", "chi2_reduced",
-                                            "fit_pvalue", "exponent", "exponent_se")}
+    names = ("C", "C_se", "k", "k_se", "cov_Ck", "C_low", "C_high", "k_low", "k_high",
+             "lack_of_fit_pvalue", "relative_scatter", "exponent", "exponent_se")
+    res = {k: np.full(n, np.nan) for k in names}
     n_widths = np.zeros(n, dtype=int)
+    n_obs = np.zeros(n, dtype=int)
     verdicts = []
     for c, members in enumerate(groups):
-        V = flux["mass_flux"].values[members]
-        se = flux["mass_flux_se"].values[members]
-        D = pts["outlet_width"].values[members]
-        rho = flux["bulk_density"].values[members]
-        d = flux["mean_diameter"].values[members]
+        tasks = np.flatnonzero(finished & np.isin(point_of_task, pts["point"].values[members]))
+        V = ds["mass_flux"].values[tasks].astype(float)
+        D = ds["outlet_width"].values[tasks].astype(float)
+        rho = ds["bulk_density"].values[tasks].astype(float)
+        d = ds["mean_diameter"].values[tasks].astype(float)
         good = np.isfinite(V) & np.isfinite(rho) & np.isfinite(d) & (V > 0)
-        n_widths[c] = good.sum()
-        if good.sum() < MIN_POINTS:
-            verdicts.append(f"{good.sum()} outlet widths with a flux: at least {MIN_POINTS} "
+        V, D, rho, d, owner = V[good], D[good], rho[good], d[good], point_of_task[tasks][good]
+        widths = np.unique(D)
+        n_widths[c], n_obs[c] = widths.size, V.size
+        if widths.size < MIN_POINTS or V.size < 3:
+            verdicts.append(f"{widths.size} outlet widths with a flux: at least {MIN_POINTS} "
                             "are needed to fit C and k")
             continue
-        V, se, D, rho, d = V[good], se[good], D[good], rho[good], d[good]
-        weighted = bool(np.all(np.isfinite(se) & (se > 0)))
-        sigma = se if weighted else None
+        point_mean = {p: V[owner == p].mean() for p in np.unique(owner)}
+        sigma = np.array([point_mean[p] for p in owner])
         scale = rho * np.sqrt(GRAVITY)
-        d_bar = d.mean()
-        # Start from the linear fit of V^{2/3} against D: V^{2/3} = (C ρ√g)^{2/3} (D − k d).
+        # Start from the straight line V^{2/3} = (C ρ_b √g)^{2/3} (D − k d).
         slope, intercept = np.polyfit(D, (V / scale) ** (2 / 3), 1)
-        p0 = [max(slope, 1e-3) ** 1.5, max(-intercept / slope / d_bar, 0.0) if slope > 0 else 1.0]
-        model = lambda _, C, k: beverloo(D, C, k, rho, d)  # noqa: E731
+        k0 = -intercept / slope / d.mean() if slope > 0 else 1.0
+        p0 = [max(slope, 1e-3) ** 1.5, float(np.clip(k0, 0.0, D.min() / d.mean()))]
+
+        def model(_, C, k):
+            return beverloo(D, C, k, rho, d)
+
         try:
             popt, pcov = optimize.curve_fit(model, D, V, p0=p0, sigma=sigma,
-                                            absolute_sigma=weighted, maxfev=10000)
+                                            absolute_sigma=False, maxfev=10000)
         except (RuntimeError, ValueError) as err:
             verdicts.append(f"Beverloo fit failed: {err}")
             continue
-        residual = (V - model(D, *popt)) / (se if weighted else 1.0)
         dof = V.size - 2
-        chi2_red = float((residual**2).sum() / dof) if dof > 0 else np.nan
-        if weighted and dof > 0:
-            res["fit_pvalue"][c] = stats.chi2.sf(chi2_red * dof, dof)
-            if chi2_red > 1:
-                pcov = pcov * chi2_red
+        t = stats.t.ppf(0.5 + confidence / 2, dof) if dof > 0 else np.nan
+        se = np.sqrt(np.diag(pcov))
         res["C"][c], res["k"][c] = popt
-        res["C_se"][c], res["k_se"][c] = np.sqrt(np.diag(pcov))
+        res["C_se"][c], res["k_se"][c] = se
         res["cov_Ck"][c] = pcov[0, 1]
-        res["chi2_reduced"][c] = chi2_red
-        if V.size >= 4:
-            power = lambda _, A, k, beta: A * scale * np.clip(D - k * d, 1e-12, None) ** beta  # noqa: E731
+        res["C_low"][c], res["C_high"][c] = popt[0] - t * se[0], popt[0] + t * se[0]
+        res["k_low"][c], res["k_high"][c] = popt[1] - t * se[1], popt[1] + t * se[1]
+        relative = (V - model(D, *popt)) / sigma
+        ss_res = float((relative**2).sum())
+        res["relative_scatter"][c] = np.sqrt(ss_res / dof) if dof > 0 else np.nan
+        # Lack of fit: pure error from realizations of the same point.
+        pure = sum(float((((V[owner == p] - m) / m) ** 2).sum()) for p, m in point_mean.items())
+        dof_pure, dof_lof = V.size - len(point_mean), len(point_mean) - 2
+        if dof_pure > 0 and dof_lof > 0 and pure > 0:
+            f_stat = (max(ss_res - pure, 0.0) / dof_lof) / (pure / dof_pure)
+            res["lack_of_fit_pvalue"][c] = stats.f.sf(f_stat, dof_lof, dof_pure)
+        if widths.size >= 4:
+            def power(_, A, k, beta):
+                return A * scale * np.clip(D - k * d, 1e-12, None) ** beta
+
             try:
                 qopt, qcov = optimize.curve_fit(power, D, V, p0=[popt[0], popt[1], 1.5],
-                                                sigma=sigma, absolute_sigma=weighted,
+                                                sigma=sigma, absolute_sigma=False,
                                                 maxfev=20000)
-                qres = (V - power(D, *qopt)) / (se if weighted else 1.0)
-                q_red = float((qres**2).sum() / (V.size - 3)) if V.size > 3 else np.nan
-                if weighted and q_red > 1:
-                    qcov = qcov * q_red
                 res["exponent"][c], res["exponent_se"][c] = qopt[2], np.sqrt(qcov[2, 2])
             except (RuntimeError, ValueError):
                 pass
-        verdicts.append(_verdict(res, c, weighted, 1 - confidence))
+        verdicts.append(_verdict(res, c, V.size - 3, confidence))
     first = np.array([g[0] for g in groups])
     coords = {"curve": np.arange(n)}
     for name in pts.coords:
@@ -199,34 +221,37 @@ def fit(ds: xr.Dataset, flux: xr.Dataset | None = None, confidence: float = 0.95
     meta = {"C": ("1", "Beverloo C"), "C_se": ("1", "standard error of C"),
             "k": ("1", "Beverloo k"), "k_se": ("1", "standard error of k"),
             "cov_Ck": ("1", "covariance of C and k"),
-            "chi2_reduced": ("1", "reduced chi-square of the weighted fit"),
-            "fit_pvalue": ("1", "chi-square p-value of the Beverloo law"),
+            "C_low": ("1", "lower bound of C (t)"), "C_high": ("1", "upper bound of C (t)"),
+            "k_low": ("1", "lower bound of k (t)"), "k_high": ("1", "upper bound of k (t)"),
+            "lack_of_fit_pvalue": ("1", "F-test p-value of the law against point means"),
+            "relative_scatter": ("1", "residual relative s.d. of a realization's flux"),
             "exponent": ("1", "power beta of a free-exponent fit (3/2 for Beverloo)"),
             "exponent_se": ("1", "standard error of beta")}
     for name, values in res.items():
         units, long_name = meta[name]
         out[name] = ("curve", values, {"units": units, "long_name": long_name})
     out["n_widths"] = ("curve", n_widths, {"units": "1"})
+    out["n_observations"] = ("curve", n_obs, {"units": "1", "long_name": "realizations fitted"})
     out["verdict"] = ("curve", np.array(verdicts, dtype=object))
     out["curve_points"] = (("curve", "member"), _pad(groups))
     out.attrs.update(confidence=confidence)
     return out
 
 
-def _verdict(res, c, weighted, alpha):
-    z = stats.norm.ppf(1 - alpha / 2)
-    text = (f"C = {res['C'][c]:.3g} ± {z * res['C_se'][c]:.2g}, "
-            f"k = {res['k'][c]:.3g} ± {z * res['k_se'][c]:.2g}")
-    if not weighted:
-        text += " (unweighted: some points have a single realization)"
-    p = res["fit_pvalue"][c]
+def _verdict(res, c, dof_power, confidence):
+    alpha = 1 - confidence
+    text = (f"C = {res['C'][c]:.3g} [{res['C_low'][c]:.3g}, {res['C_high'][c]:.3g}], "
+            f"k = {res['k'][c]:.3g} [{res['k_low'][c]:.3g}, {res['k_high'][c]:.3g}]")
+    p = res["lack_of_fit_pvalue"][c]
     if np.isfinite(p) and p < alpha:
-        text += f"; the law misses the points beyond their errors (p = {p:.2g}), errors scaled"
+        text += (f"; the point means depart from the law beyond the realization scatter "
+                 f"(lack of fit p = {p:.2g})")
     beta, beta_se = res["exponent"][c], res["exponent_se"][c]
-    if np.isfinite(beta) and np.isfinite(beta_se):
-        off = abs(beta - 1.5) / beta_se if beta_se > 0 else np.inf
-        text += (f"; free power β = {beta:.2f} ± {z * beta_se:.2f}"
-                 + (" (differs from 3/2)" if off > z else " (consistent with 3/2)"))
+    if np.isfinite(beta) and np.isfinite(beta_se) and dof_power > 0:
+        t = stats.t.ppf(1 - alpha / 2, dof_power)
+        off = abs(beta - 1.5) > t * beta_se
+        text += (f"; free power β = {beta:.2f} ± {t * beta_se:.2f}"
+                 + (" (differs from 3/2)" if off else " (consistent with 3/2)"))
     return text
 
 

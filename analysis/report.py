@@ -160,8 +160,10 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         "bulk_density", "mean_diameter"]),
         "Mass flux per point (kg s⁻¹; realization bootstrap), measured ρ_b (kg m⁻²) and d (m)")
     page.table(report_dir, "beverloo", _curve_frame(flux_fit, [
-        "n_widths", "C", "C_se", "k", "k_se", "cov_Ck", "chi2_reduced", "fit_pvalue",
-        "exponent", "exponent_se", "verdict"]), "2D Beverloo fits per curve")
+        "n_widths", "n_observations", "C", "C_low", "C_high", "k", "k_low", "k_high",
+        "cov_Ck", "lack_of_fit_pvalue", "relative_scatter", "exponent", "exponent_se",
+        "verdict"]), "2D Beverloo fits per curve (intervals: Student t, realizations as "
+        "observations)")
     page.figure(report_dir, "mass_flux", figures.flux_beverloo(flux_points, flux_fit),
                 "Steady mass flux: exits between the 10 % and 90 % quantiles, shaking excluded.")
     if np.isfinite(flux_fit["k"].values).any():

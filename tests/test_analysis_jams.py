@@ -1,0 +1,122 @@
+"""Jam probability (Poisson GLM with exposure) and jam rate (constant-rate tests).
+
+Coverage and size bands are q ± 3 √(q(1−q)/N) for N draws (binomial; ~1 in 400 false alarm).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from analysis import jamprob, jamrate, synthetic
+from analysis.glm import garwood_interval, poisson_fit
+
+WIDTHS = tuple(np.linspace(0.028, 0.044, 5))
+
+
+def _band(q, n):
+    half = 3 * math.sqrt(q * (1 - q) / n)
+    return max(q - half, 0.0), q + half
+
+
+def test_poisson_fit_matches_closed_form_for_one_rate():
+    counts, exposure = np.array([3, 0, 5]), np.array([100.0, 50.0, 150.0])
+    f = poisson_fit(counts, exposure, np.ones((3, 1)))
+    assert math.exp(f.params[0]) == pytest.approx(8 / 300)
+    assert f.stderr[0] == pytest.approx(1 / math.sqrt(8), rel=1e-6)
+
+
+def test_garwood_zero_count_upper_bound():
+    rate, low, high = garwood_interval(0, 1000.0, 0.95)
+    assert rate == 0 and low == 0
+    assert high == pytest.approx(stats.chi2.ppf(0.975, 2) / 2000.0)
+
+
+def test_glm_coefficient_and_critical_width_cover_truth():
+    # 250 campaigns of 5 widths x 3 realizations (~80 jams, zero counts at the large widths).
+    n_draws, cover_a, cover_d = 250, 0, 0
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=WIDTHS, wall_angles=(60.0,),
+                                     n_realizations=3, seed=seed)
+        fit = jamprob.fit(ds)
+        truth = synthetic.truth(ds)
+        law = fit.sel(law="exponential").isel(curve=0)
+        z = stats.norm.ppf(0.975)
+        cover_a += abs(float(law["coefficient"]) - truth["jam_coefficient"]) <= z * float(
+            law["coefficient_se"])
+        x_star = (truth["jam_intercept"] + math.log(2000)) / truth["jam_coefficient"]
+        d_star = x_star * truth["jam_diameter"]
+        cover_d += float(law["critical_width_low"]) <= d_star <= float(law["critical_width_high"])
+    low, high = _band(0.95, n_draws)
+    assert low <= cover_a / n_draws <= high
+    assert low <= cover_d / n_draws <= high
+
+
+def test_aic_prefers_the_true_law():
+    for law in ("exponential", "gaussian"):
+        coefficient = 1.8 if law == "exponential" else 0.17
+        intercept = 2.7 if law == "exponential" else -1.7
+        ds = synthetic.make_campaign(outlet_widths=tuple(np.linspace(0.024, 0.046, 8)),
+                                     wall_angles=(60.0,), n_realizations=40, jam_law=law,
+                                     jam_coefficient=coefficient, jam_intercept=intercept,
+                                     seed=7)
+        fit = jamprob.fit(ds)
+        assert str(fit["preferred_law"].values[0]) == law
+        assert float(fit["delta_aic"].sel(law=law)[0]) == 0.0
+
+
+def test_zero_jam_points_and_curves_are_handled():
+    ds = synthetic.make_campaign(outlet_widths=(0.030, 0.034, 0.07, 0.08), wall_angles=(60.0,),
+                                 n_realizations=2, seed=3)
+    points = jamprob.per_point(ds)
+    zero = points["n_jams"].values == 0
+    assert zero.any()
+    assert np.all(points["jam_probability"].values[zero] == 0)
+    expected = stats.chi2.ppf(0.975, 2) / (2 * points["grains_discharged"].values[zero])
+    np.testing.assert_allclose(points["jam_probability_high"].values[zero], expected)
+    fit = jamprob.fit(ds)
+    assert np.isfinite(float(fit["coefficient"].sel(law="exponential")[0]))
+    # A curve with no jams at all: no fit, said plainly.
+    none = synthetic.make_campaign(outlet_widths=(0.07, 0.08, 0.09), wall_angles=(60.0,),
+                                   n_realizations=2, seed=3)
+    fit = jamprob.fit(none)
+    assert str(fit["verdict"].values[0]).startswith("no jams")
+    assert np.isnan(fit["coefficient"].values).all()
+
+
+def test_constant_rate_test_holds_its_size():
+    # 200 single-point campaigns (~40 jams each) with a constant rate: rejections ~ 5 %.
+    n_draws, rejects_any, rejects_trend = 200, 0, 0
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=(0.032,), wall_angles=(60.0,),
+                                     n_realizations=4, seed=seed)
+        rate = jamrate.fit(ds, "time")
+        rejects_any += float(rate["pvalue_any"][0]) < 0.05
+        rejects_trend += float(rate["pvalue_trend"][0]) < 0.05
+    low, high = _band(0.05, n_draws)
+    assert low <= rejects_any / n_draws <= high
+    assert low <= rejects_trend / n_draws <= high
+
+
+@pytest.mark.parametrize("axis", ["time", "grains"])
+def test_jam_rate_detects_dependence_on_material_left(axis):
+    ds = synthetic.make_campaign(outlet_widths=(0.030,), wall_angles=(60.0,),
+                                 n_realizations=30, hazard_slope=1.6, seed=2)
+    rate = jamrate.fit(ds, axis)
+    assert float(rate["pvalue_trend"][0]) < 1e-3
+    # The rate rises with grains remaining, so it falls with elapsed time.
+    assert (float(rate["trend"][0]) > 0) == (axis == "grains")
+    assert str(rate["verdict"].values[0]).startswith("rate changes")
+
+
+def test_jam_rate_exposure_is_the_flowing_time():
+    ds = synthetic.make_campaign(outlet_widths=(0.030, 0.034), wall_angles=(60.0,),
+                                 n_realizations=3, n_failed=1, n_pending=1, seed=9)
+    rate = jamrate.fit(ds, "time")
+    from analysis import survival
+
+    for i, point in enumerate(rate["point"].values):
+        flowing = survival.intervals(ds, point).exposure
+        assert np.nansum(rate["exposure"].values[i]) == pytest.approx(flowing, rel=1e-9)
+        assert np.nansum(rate["n_jams"].values[i]) == survival.intervals(ds, point).observed.size
