@@ -135,6 +135,11 @@ def new_state(scene: Scene, seed: int) -> State:
     st = State()
     x = np.zeros((n, 5, 2))
     x[:, 0] = position
+    # The lattice grains start apart, so their acceleration at t = 0 is gravity alone; seeding
+    # it (slot 3 holds the previous acceleration for Verlet) keeps the first step exact.
+    x[:, 2, 1] = -0.5 * GRAVITY * scene.time_step**2
+    if scene.integrator == "verlet":
+        x[:, 3, 1] = x[:, 2, 1]
     st["x"] = x
     st["phi"] = np.zeros((n, 5))
     st["radius"] = 0.5 * diameter

@@ -32,13 +32,14 @@ class System:
         spin = np.zeros(n) if spin is None else np.broadcast_to(np.asarray(spin, float), (n,))
         self.scene = scene.replace(n_grains=n)
         dt = scene.time_step
-        points = np.vstack([position, wall_position]) if len(wall_position) else position
-        lo = points.min(axis=0)
-        hi = points.max(axis=0)
+        # The cell grids span the grains' region with a margin; wall particles outside it
+        # (e.g. one huge particle standing for a flat wall) are binned into its edge cells,
+        # which the wall-cell size (≥ wall radius) keeps within reach.
+        lo = position.min(axis=0)
+        hi = position.max(axis=0)
         span = hi - lo
         margin = 0.5 * span.max() + 20 * scene.large_diameter
         centre_x = 0.5 * (lo[0] + hi[0])
-
         walls = SimpleNamespace(wall_position=wall_position,
                                 is_lid=np.zeros(len(wall_position), bool),
                                 wall_top=hi[1] + margin, incline_top=lo[1])
@@ -80,11 +81,35 @@ class System:
         st["wall_order"] = np.zeros(len(wall_position), np.int64)
         st["ist"][L.S_N_WALLS] = len(wall_position)
         self._state = st
+        self._start_accelerations()
         from .realization import _kernels
 
         _, bin_walls = _kernels()
         bin_walls(st["wall_base"], prm, iprm, st["wall_cell_start"], st["wall_order"])
         self.time = 0.0
+
+    def _start_accelerations(self) -> None:
+        """Seed the integrators with the accelerations at t = 0 (a start with zero
+        acceleration would cost a velocity error of g Δt/2 forever)."""
+        from .realization import _kernels
+
+        _, bin_walls = _kernels()
+        st = self._state
+        bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"],
+                  st["wall_order"])
+        force, _ = self.forces()
+        order = self._order()
+        half_dt2 = 0.5 * self.scene.time_step**2
+        acc = force / st["mass"][order][:, None]
+        acc[:, 1] -= st["prm"][L.P_GRAVITY]
+        st["x"][order, 2] = acc * half_dt2
+        st["x"][order, 3] = 0.0
+        if st["iprm"][L.I_INTEGRATOR] == L.VERLET:
+            st["x"][order, 3] = acc * half_dt2
+        st["fs"][L.F_MAX_OVERLAP] = 0.0
+        if st["pair_xi"].shape[0]:
+            st["pair_xi"][:] = 0.0
+            st["wpair_xi"][:] = 0.0
 
     def _order(self):
         """Rows of the grains by their original index (rebuilds reorder the arrays)."""

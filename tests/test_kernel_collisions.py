@@ -85,11 +85,10 @@ def test_clipped_force_changes_restitution_as_theory_says():
     assert abs(e - clipped.restitution) < abs(e - unclipped)
 
 
-def _flat_wall(half_length=0.03, diameter=0.02, spacing=0.0004):
-    """A nearly flat wall: big wall particles packed densely along y = 0 (bumps of
-    spacing²/(4 d) ≈ 2 µm, far below the contact overlaps of ~100 µm)."""
-    xs = np.arange(-half_length, half_length + 1e-12, spacing)
-    return np.column_stack([xs, np.zeros_like(xs)]), diameter
+def _flat_wall(diameter=20.0):
+    """A flat wall: one immobile particle of 10 m radius whose top is at y = 0 (over the
+    millimetres a grain slides during an impact its surface turns by < 0.01°)."""
+    return [[0.0, -0.5 * diameter]], diameter
 
 
 @pytest.mark.parametrize("integrator", ["gear4", "verlet"])
@@ -100,7 +99,7 @@ def test_oblique_sliding_impact_matches_coulomb_impulse(integrator):
                   wall_particle_diameter=wall_d)
     vn, vt = 0.3, 0.6
     r = 0.5 * D_L
-    start = [[-0.01, 0.5 * (D_L + wall_d) + 0.001]]
+    start = [[-0.002, 0.5 * D_L + 0.001]]
     system = System(scene, start, [[vt, -vn]], [D_L], wall_position=walls, gravity=0.0)
     system.step(int(0.006 / scene.time_step))
     v = system.velocity[0]
@@ -126,7 +125,7 @@ def test_oblique_impacts_never_gain_energy(model):
             speed = 0.4
             a = math.radians(angle)
             vel = [[speed * math.sin(a), -speed * math.cos(a)]]
-            start = [[-0.01, 0.5 * (D_L + wall_d) + 0.001]]
+            start = [[-0.002, 0.5 * D_L + 0.001]]
             system = System(scene, start, vel, [D_L], wall_position=walls, gravity=0.0)
             before = system.kinetic_energy()
             system.step(int(0.006 / scene.time_step))
