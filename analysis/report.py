@@ -406,6 +406,7 @@ def _across_axes(pts):
 def _suffix(label: str) -> str:
     if not label:
         return ""
+    label = label.replace(" = ", "-").replace(", ", "__")
     safe = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in label)
     return "__" + safe.strip("_")
 

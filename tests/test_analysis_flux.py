@@ -1,0 +1,87 @@
+"""Mass flux per point and the 2D Beverloo fit recover known truth (analysis.flux).
+
+Coverage band: q ± 3 √(q(1−q)/N) for N draws (binomial; ~1 in 400 false alarm).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from analysis import flux, synthetic
+
+WIDTHS = tuple(np.linspace(0.028, 0.05, 5))
+
+
+def _band(q, n):
+    half = 3 * math.sqrt(q * (1 - q) / n)
+    return q - half, q + half
+
+
+def test_beverloo_formula():
+    V = flux.beverloo(0.04, 0.6, 1.5, 2.6, 0.0067)
+    assert V == pytest.approx(0.6 * 2.6 * math.sqrt(9.81) * (0.04 - 1.5 * 0.0067) ** 1.5)
+    assert flux.beverloo(0.005, 0.6, 1.5, 2.6, 0.0067) == 0.0
+
+
+def test_beverloo_intervals_cover_truth():
+    # 300 curves of 5 widths x 4 realizations with 3 % flux noise and one failed task.
+    n_draws, cover_k, cover_c = 300, 0, 0
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=WIDTHS, wall_angles=(60.0,),
+                                     n_realizations=4, n_failed=1, seed=seed)
+        fit = flux.fit(ds)
+        k_true = synthetic.default_k(60.0)
+        cover_k += float(fit["k_low"][0]) <= k_true <= float(fit["k_high"][0])
+        cover_c += float(fit["C_low"][0]) <= 0.6 <= float(fit["C_high"][0])
+    low, high = _band(0.95, n_draws)
+    assert low <= cover_k / n_draws <= high
+    assert low <= cover_c / n_draws <= high
+
+
+def test_k_of_theta_and_exponent_recovered():
+    ds = synthetic.make_campaign(outlet_widths=tuple(np.linspace(0.026, 0.06, 7)),
+                                 wall_angles=(20.0, 45.0, 70.0), n_realizations=12, seed=1)
+    fit = flux.fit(ds)
+    for c, theta in enumerate(fit["wall_angle"].values):
+        assert float(fit["k_low"][c]) <= synthetic.default_k(theta) <= float(fit["k_high"][c])
+        assert abs(float(fit["exponent"][c]) - 1.5) < 4 * float(fit["exponent_se"][c])
+    assert fit["k"].values[0] > fit["k"].values[-1]      # truth: k falls with θ
+
+
+def test_per_point_bootstrap_error_matches_standard_error():
+    ds = synthetic.make_campaign(outlet_widths=(0.04,), wall_angles=(60.0,),
+                                 n_realizations=30, seed=2)
+    points = flux.per_point(ds, n_resamples=2000, seed=0)
+    values = ds["mass_flux"].values
+    # Bootstrap s.e. of a mean = s·√((n−1)/n)/√n, within bootstrap noise.
+    expected = values.std(ddof=0) / math.sqrt(values.size)
+    assert float(points["mass_flux_se"][0]) == pytest.approx(expected, rel=0.1)
+    assert float(points["mass_flux_low"][0]) < values.mean() < float(points["mass_flux_high"][0])
+
+
+def test_single_realization_and_too_few_widths():
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04), wall_angles=(60.0,),
+                                 n_realizations=1, seed=0)
+    points = flux.per_point(ds)
+    assert np.isnan(points["mass_flux_se"].values).all()
+    fit = flux.fit(ds, points)
+    assert np.isnan(fit["C"].values).all()
+    assert "at least 3" in str(fit["verdict"].values[0])
+    # One realization at each of three widths still fits (no replicates: no lack-of-fit test).
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04, 0.05), wall_angles=(60.0,),
+                                 n_realizations=1, seed=0)
+    fit = flux.fit(ds)
+    assert np.isfinite(fit["k"].values).all()
+    assert np.isnan(fit["lack_of_fit_pvalue"].values).all()
+
+
+def test_lack_of_fit_detected():
+    # Flux that does not follow the 3/2 law (power 2.2): the F test should reject.
+    ds = synthetic.make_campaign(outlet_widths=tuple(np.linspace(0.026, 0.06, 7)),
+                                 wall_angles=(60.0,), n_realizations=10, flux_noise=0.01, seed=4)
+    D = ds["outlet_width"].values
+    ds["mass_flux"][:] = ds["mass_flux"].values * ((D - 0.0075) / 0.03) ** 0.7
+    fit = flux.fit(ds)
+    assert float(fit["lack_of_fit_pvalue"][0]) < 1e-3
+    assert "depart from the law" in str(fit["verdict"].values[0])

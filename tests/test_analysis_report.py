@@ -1,0 +1,188 @@
+"""The report end to end, and the helpers under it (schema, fields, tables, convergence).
+
+The campaign-engineer adds the test on a small real campaign; here the report runs on
+synthetic campaigns with failed and pending tasks, with and without fields, with an extra grid
+axis, and with a single realization per point.
+"""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis import convergence, data, fields, report, synthetic, tables
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def campaign_dir(tmp_path_factory):
+    """A partly finished synthetic campaign with fields, written as <output>/campaign.nc."""
+    out = tmp_path_factory.mktemp("campaign")
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.036, 0.042), wall_angles=(30.0, 60.0),
+                                 n_realizations=4, n_failed=2, n_pending=3, fields=True, seed=5)
+    ds.to_netcdf(out / "campaign.nc")
+    return out
+
+
+@pytest.fixture(scope="module")
+def report_dir(campaign_dir):
+    return report.write_report(campaign_dir, n_resamples=99, max_field_maps=2)
+
+
+def test_report_writes_everything(campaign_dir, report_dir):
+    assert report_dir == campaign_dir / "report"
+    page = (report_dir / "index.html").read_text(encoding="utf-8")
+    for name in ("mean_survival", "jam_probability", "mass_flux", "beverloo_k",
+                 "jam_rate_time", "jam_rate_grains", "convergence", "grains_remaining",
+                 "survival_curve0", "fields_point0"):
+        assert (report_dir / "figures" / f"{name}.png").stat().st_size > 1000
+        assert (report_dir / "figures" / f"{name}.pdf").exists()
+        assert f"figures/{name}.png" in page
+    for name in ("survival", "jam_probability", "jam_probability_fits", "mass_flux",
+                 "beverloo", "empty_time", "convergence", "jam_rate_time",
+                 "mean_survival_by_wall_angle"):
+        assert (report_dir / "tables" / f"{name}.csv").exists()
+        assert (report_dir / "tables" / f"{name}.md").read_text(encoding="utf-8").count("|") > 4
+    assert (report_dir / "fields.nc").exists()
+    # Strict JSON (no NaN), with the headline fits.
+    fits = json.loads((report_dir / "fits.json").read_text(encoding="utf-8"),
+                      parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert {"survival", "jam_probability", "mass_flux", "jam_rate", "convergence"} <= set(fits)
+    assert len(fits["mass_flux"]["beverloo"]) == 2
+    assert fits["campaign"]["status_counts"]["failed"] == 2
+
+
+def test_report_says_what_is_missing(report_dir):
+    page = (report_dir / "index.html").read_text(encoding="utf-8")
+    text = re.sub("<[^>]+>", " ", page)
+    assert "2 failed" in text and "3 pending" in text
+    assert "synthetic failure" in text            # failure messages are listed
+    assert "too few jams to decide" in text or "No jams" in text
+
+
+def test_report_without_fields_with_extra_axis_and_single_realizations(tmp_path):
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.036, 0.07), wall_angles=(60.0,),
+                                 extra_axes={"restitution": [0.3, 0.5]}, n_realizations=1,
+                                 n_pending=1, seed=1)
+    ds.to_netcdf(tmp_path / "campaign.nc")
+    out = report.write_report(tmp_path, n_resamples=19)
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "recorded no coarse-grained fields" in page
+    assert "single finished realization" in page
+    assert (out / "tables" / "mean_survival_by_restitution__wall_angle-60.md").exists()
+    assert (out / "tables" / "empty_time_by_restitution__wall_angle-60.csv").exists()
+
+
+def test_report_with_nothing_finished(tmp_path):
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=2,
+                                 n_pending=2)
+    ds.to_netcdf(tmp_path / "campaign.nc")
+    out = report.write_report(tmp_path)
+    assert "nothing to analyse" in (out / "index.html").read_text(encoding="utf-8")
+
+
+def test_module_entry_point(tmp_path, capsys):
+    assert report.main([str(tmp_path / "missing")]) == 2
+    assert "no campaign dataset" in capsys.readouterr().err
+
+
+def test_importing_analysis_compiles_nothing():
+    code = ("import sys, analysis, analysis.report, analysis.survival, analysis.jamrate, "
+            "analysis.jamprob, analysis.flux, analysis.tables, analysis.fields, "
+            "analysis.convergence, analysis.synthetic; "
+            "assert 'numba' not in sys.modules, 'numba imported'; "
+            "assert 'kernel' not in sys.modules, 'kernel imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def _documented_names(section_title: str) -> list[str]:
+    text = (ROOT / "docs" / "dataset.md").read_text(encoding="utf-8")
+    section = text.split(f"## {section_title}")[1].split("\n## ")[0]
+    return re.findall(r"^\| `([a-z_]+)` \|", section, flags=re.M)
+
+
+def test_synthetic_campaign_follows_the_documented_schema():
+    ds = synthetic.make_campaign(n_realizations=2, n_failed=1, n_pending=1, fields=True)
+    for section in ("Variables on `task`", "Variables on `jam`"):
+        names = _documented_names(section)
+        assert names, f"no variables parsed from docs/dataset.md section {section}"
+        for name in names:
+            assert name in ds, f"{name} (docs/dataset.md) missing from the synthetic dataset"
+    for name in ("outlet_width", "wall_angle", "realization", "seed", "point"):
+        assert ds[name].dims == ("task",)
+    for name in ("shake_task", "shake_start", "sample_time", "grains_remaining",
+                 "grains_exited", "field_x", "field_y", "field_windows", "speed_mean",
+                 "pressure_std"):
+        assert name in ds
+    # Contiguous ragged arrays: jam_count agrees with jam_task.
+    np.testing.assert_array_equal(np.bincount(ds["jam_task"].values, minlength=ds.sizes["task"]),
+                                  ds["jam_count"].values)
+    assert set(ds["status"].values) >= {"failed", "pending"}
+    assert (ds["grains_remaining"].values[ds["status"].values == "pending"] == -1).all()
+    json.loads(ds.attrs["scene_defaults"])
+
+
+def test_jammed_intervals_reconstruct_flowing_time():
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=3,
+                                 seed=4)
+    for k in range(3):
+        jammed = data.jammed_intervals(ds, k)
+        flowing = float(ds["end_time"][k]) - np.sum(jammed[:, 1] - jammed[:, 0])
+        assert flowing == pytest.approx(float(ds["empty_time"][k]), rel=1e-9)
+
+
+def test_fields_are_pooled_with_window_weights():
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=2,
+                                 fields=True, seed=0)
+    ds["speed_mean"][1] = ds["speed_mean"][1] * 2
+    avg = fields.average(ds)
+    w = ds["field_windows"].values.astype(float)
+    m = ds["speed_mean"].values
+    s = ds["speed_std"].values
+    mean = (w * m).sum(0) / w.sum(0)
+    var = (w * (s**2 + (m - mean) ** 2)).sum(0) / w.sum(0)
+    inside = w.sum(0) > 0
+    np.testing.assert_allclose(avg["speed_mean"].values[0][inside], mean[inside])
+    np.testing.assert_allclose(avg["speed_std"].values[0][inside], np.sqrt(var[inside]))
+    no_fields = synthetic.make_campaign(n_realizations=1)
+    assert fields.average(no_fields) is None
+
+
+def test_fallback_outline_geometry():
+    lines = fields.simple_outline({"outlet_width": 0.04, "wall_angle": 45.0,
+                                   "hopper_width": 0.4, "n_grains": 1000})
+    left, right = lines
+    np.testing.assert_allclose(left[0], [-0.02, 0.0])
+    np.testing.assert_allclose(left[1], [-0.2, 0.18])          # (W − D)/2 · tan 45°
+    assert left[2, 0] == -0.2 and left[2, 1] > 0.18
+    np.testing.assert_allclose(right[:, 0], -left[:, 0])
+
+
+def test_tables_pivot_and_markdown():
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04), wall_angles=(30.0, 60.0),
+                                 n_realizations=3, seed=0)
+    empty = tables.empty_time(ds)
+    pivots = tables.pivot(empty, "empty_time", "wall_angle", "empty_time_se")
+    frame = pivots[""]
+    assert list(frame.columns) == ["θ = 30°", "θ = 60°"]
+    assert list(frame.index) == ["3", "4"]
+    assert "±" in frame.iloc[0, 0]
+    md = tables.markdown(frame, index=True)
+    assert md.splitlines()[0] == "| D (cm) | θ = 30° | θ = 60° |"
+
+
+def test_convergence_plan_follows_inverse_square_root():
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=6,
+                                 seed=0)
+    plan = convergence.plan(ds, target=0.05)
+    rel = float(plan["relative_error"].sel(statistic="mean_survival")[0])
+    assert rel == pytest.approx(1 / np.sqrt(ds["n_jams"].sum()))
+    needed = float(plan["realizations_needed"].sel(statistic="mean_survival")[0])
+    assert needed == np.ceil(6 * (rel / 0.05) ** 2)
+    hist = convergence.history(ds)
+    assert np.all(np.diff(hist["core_hours"].values[0]) > 0)
