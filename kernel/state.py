@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -203,10 +204,16 @@ def open_outlet(st: State, scene: Scene) -> None:
     st["wall_base"] = st["wall_base"][keep].copy()
     st["is_lid"] = st["is_lid"][keep].copy()
     st["wall_order"] = np.zeros(len(st["wall_base"]), np.int64)
-    prm, iprm = st["prm"], st["iprm"]
-    prm[L.P_GAMMA_N] = scene.normal_damping
-    prm[L.P_GAMMA_W] = scene.wall_normal_damping
-    iprm[L.I_LID] = 0
+    # The packing may come from the cache, settled by a scene that differs from this one in
+    # what acts only after opening (monitor, shaking, fields, restitution): take those from
+    # this scene. Grid and geometry depend only on what the packing key covers, so they agree.
+    hopper = SimpleNamespace(wall_top=float(st["wall_top"]), incline_top=float(st["incline_top"]))
+    prm, iprm = _parameters(scene, hopper, lid_closed=False)
+    st["prm"], st["iprm"] = prm, iprm
+    n_field_cells = iprm[L.I_FIELD_NX] * iprm[L.I_FIELD_NY]
+    st["field_acc"] = np.zeros((n_field_cells, 5))
+    st["field_stats"] = np.zeros((n_field_cells, 9))
+    st["normal_load"] = np.zeros(scene.n_grains if scene.fields else 0)
     ist, fs = st["ist"], st["fs"]
     ist[L.S_STEP] = 0
     ist[L.S_GRAIN_STEPS] = 0

@@ -144,6 +144,23 @@ class System:
             st["inv_inertia"][order] > 0, st["inv_inertia"][order], 1.0), 0.0)
         return float(0.5 * (m * (v**2).sum(axis=1)).sum() + 0.5 * (inertia * self.spin**2).sum())
 
+    def potential_energy(self) -> float:
+        """Elastic energy ½ k_n x² stored in the normal springs of all overlaps, J (an O(N²)
+        sum, for validation)."""
+        pos = self.position
+        radius = 0.5 * self._state["grain_diameter"]
+        k = self.scene.normal_stiffness
+        d = np.sqrt(((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=-1))
+        overlap = np.triu(radius[:, None] + radius[None, :] - d, 1)
+        energy = 0.5 * k * (overlap[overlap > 0] ** 2).sum()
+        walls = self._state["wall_base"]
+        if len(walls):
+            r_w = 0.5 * self.scene.wall_particle_diameter
+            dw = np.sqrt(((pos[:, None, :] - walls[None, :, :]) ** 2).sum(axis=-1))
+            ow = radius[:, None] + r_w - dw
+            energy += 0.5 * k * (ow[ow > 0] ** 2).sum()
+        return float(energy)
+
     def step(self, n_steps: int) -> int:
         """Advance n_steps; return the kernel status (raises on an unstable state)."""
         from .engine import advance

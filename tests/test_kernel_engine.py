@@ -1,0 +1,224 @@
+"""The engine on small hoppers: neighbour search against O(N²), conservation, determinism,
+checkpoints, and every way a run can end."""
+
+import math
+
+import numpy as np
+import pytest
+
+from kernel import KernelError, Realization, Scene, SceneError
+from kernel import layout as L
+from kernel.bench import _copy_state
+from kernel.engine import compute_forces
+from kernel.system import System
+from naive import naive_forces
+
+SMALL = dict(n_grains=150, hopper_width=0.08, outlet_width=0.025, wall_angle=45.0,
+             max_time=20.0)
+
+
+def _flowing(scene, seed=3, t=0.3):
+    run = Realization(scene, seed)
+    while run.phase == "settling":
+        run.advance(1.0)
+    run.advance(t)
+    return run
+
+
+@pytest.mark.parametrize("model", ["static", "kinetic"])
+def test_cell_list_forces_equal_naive_all_pairs(model):
+    """Mid-discharge, with springs loaded: the listed forces equal an O(N²) search's to
+    round-off, and every overlapping pair is in the lists."""
+    run = _flowing(Scene(**SMALL, friction_model=model))
+    st = run._state
+    reference = _copy_state(st)
+    expected_force, expected_torque, n_contacts = naive_forces(reference)
+    g, p, w, sc, _, _, prm, iprm, fs, ist = st.tuples()
+    compute_forces(g, p, w, sc, prm, iprm, fs, ist)
+    n = int(ist[L.S_N])
+    scale = np.abs(expected_force).max()
+    assert n_contacts > n // 2  # plenty of contacts to compare
+    np.testing.assert_allclose(st["force"][:n], expected_force, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(st["torque"][:n], expected_torque, rtol=0,
+                               atol=1e-12 * scale * 0.01)
+
+
+def test_elastic_frictionless_gas_conserves_energy():
+    """e = 1, μ = 0: 64 grains bouncing in a closed box of wall particles without gravity.
+    Over ~1,900 collisions (0.4 s) the energy drifts by less than 0.2 % (Verlet) and 0.5 %
+    (Gear), and it is bounded, not growing."""
+    rng = np.random.default_rng(5)
+    d_l = Scene().large_diameter
+    side = 0.12
+    edge = np.arange(-0.5 * side, 0.5 * side + 1e-9, d_l)
+    walls = np.vstack([np.column_stack([edge, np.full_like(edge, y)]) for y in (-0.5 * side,
+                                                                            0.5 * side)]
+                      + [np.column_stack([np.full_like(edge, x), edge]) for x in (-0.5 * side,
+                                                                              0.5 * side)])
+    grid = np.linspace(-0.4 * side, 0.4 * side, 8)
+    pos = np.array([(a, b) for a in grid for b in grid])
+    vel = rng.normal(0, 0.3, size=pos.shape)
+    diam = np.where(rng.random(len(pos)) < 0.62, Scene().small_diameter, d_l)
+    drifts = {}
+    for integrator in ("verlet", "gear4"):
+        scene = Scene(restitution=1.0, wall_restitution=1.0, friction=0.0, wall_friction=0.0,
+                      integrator=integrator)
+        system = System(scene, pos, vel, diam, wall_position=walls, gravity=0.0)
+        e0 = system.kinetic_energy() + system.potential_energy()
+        history = []
+        for _ in range(20):
+            system.step(int(0.02 / scene.time_step))
+            energy = system.kinetic_energy() + system.potential_energy()
+            history.append(energy / e0 - 1)
+        drifts[integrator] = np.abs(history).max()
+    assert drifts["verlet"] < 2e-3, drifts
+    assert drifts["gear4"] < 5e-3, drifts
+
+
+def test_repeat_is_bit_identical_and_seeds_differ(tmp_path):
+    scene = Scene(**SMALL)
+    a = Realization(scene, 11, packing_cache=tmp_path).run(0.5)
+    b = Realization(scene, 11, packing_cache=tmp_path).run(0.5)  # packing from the cache
+    c = Realization(scene, 11, packing_cache=False).run(0.5)  # settled afresh
+    d = Realization(scene, 12, packing_cache=tmp_path).run(0.5)
+    for other in (b, c):
+        np.testing.assert_array_equal(a.exit_time, other.exit_time)
+        np.testing.assert_array_equal(a.jam_time, other.jam_time)
+        np.testing.assert_array_equal(a.grains_remaining, other.grains_remaining)
+        assert a.status == other.status and a.end_time == other.end_time
+    assert not np.array_equal(a.grain_diameter, d.grain_diameter)
+
+
+def test_checkpoint_continues_bit_identically(tmp_path):
+    scene = Scene(**SMALL)
+    straight = Realization(scene, 21, packing_cache=False)
+    straight_result = straight.run(0.37)
+    run = Realization(scene, 21, packing_cache=False)
+    run.advance(0.05)  # a checkpoint while settling
+    run.save_checkpoint(tmp_path / "a.h5")
+    run = Realization.load_checkpoint(tmp_path / "a.h5")
+    while run.phase == "settling":
+        run.advance(1.0)
+    run.advance(0.41)  # and one while flowing
+    run.save_checkpoint(tmp_path / "b.h5")
+    del run
+    resumed = Realization.load_checkpoint(tmp_path / "b.h5").run(0.23)
+    for field in ("exit_time", "jam_time", "detection_time", "survival_time", "shakes",
+                  "grains_remaining", "shake_start"):
+        np.testing.assert_array_equal(getattr(straight_result, field), getattr(resumed, field))
+    assert resumed.status == straight_result.status
+    assert resumed.final_flow_time == straight_result.final_flow_time
+    assert resumed.grain_steps == straight_result.grain_steps
+
+
+@pytest.fixture(scope="module")
+def jamming_run():
+    scene = Scene(**{**SMALL, "outlet_width": 0.021})
+    return scene, Realization(scene, 4).run(0.5)
+
+
+def test_small_hopper_jams_resumes_after_shakes_and_empties(jamming_run):
+    scene, r = jamming_run
+    assert r.status == "empty"
+    assert r.n_jams >= 1
+    assert (r.shakes >= 1).all()
+    assert len(r.shake_start) == r.shakes.sum()
+    assert (r.survival_time > 0).all()
+    np.testing.assert_allclose(r.detection_time - r.jam_time, scene.check_time,
+                               atol=2 * scene.time_step)
+    assert np.isfinite(r.exit_time).all()
+    assert r.empty_time == pytest.approx(r.end_time - r.shaking_time)
+    assert r.shaking_time == pytest.approx(len(r.shake_start) * scene.shake_period,
+                                           abs=len(r.shake_start) * 2 * scene.time_step)
+    # N(t) starts full, never grows, ends empty.
+    assert r.grains_remaining[0] == scene.n_grains
+    assert (np.diff(r.grains_remaining) <= 0).all()
+    assert 0.6 < r.packing_fraction < 0.9
+    assert r.mass_flux > 0 and r.max_overlap_fraction < 0.05
+    # The jams interrupt the flow: flowing time = survival times + censored last interval.
+    flowing = r.survival_time.sum() + r.final_flow_time
+    assert flowing < r.end_time - r.shaking_time
+
+
+def test_flat_silo_stalls_with_remnants():
+    """θ = 0 leaves grains on the floor at their angle of repose: status "stalled"."""
+    r = Realization(Scene(**{**SMALL, "wall_angle": 0.0, "outlet_width": 0.03}), 2).run(0.5)
+    assert r.status == "stalled"
+    assert 0 < r.grains_remaining[-1] < 150
+    assert r.final_flow_time > 0
+
+
+def test_outlet_narrower_than_a_grain_is_unjammable():
+    r = Realization(Scene(**{**SMALL, "outlet_width": 0.005, "max_shakes": 3}), 2).run(0.5)
+    assert r.status == "unjammable"
+    assert r.n_jams == 1 and r.shakes[0] == 3
+    assert np.isnan(r.empty_time) and r.final_flow_time == 0.0
+
+
+def test_without_shaking_the_first_jam_ends_the_run(jamming_run):
+    scene, shaken = jamming_run
+    r = Realization(scene.replace(shaking=False), 4).run(0.5)
+    assert r.status == "jammed" and r.n_jams == 1
+    assert r.jam_time[0] == shaken.jam_time[0]
+
+
+def test_time_limit_censors_the_last_interval():
+    r = Realization(Scene(**{**SMALL, "max_time": 0.2}), 2).run(0.5)
+    assert r.status == "time_limit"
+    assert r.end_time == pytest.approx(0.2)
+    if r.n_jams == 0:
+        assert r.final_flow_time == pytest.approx(0.2)
+
+
+def test_unstable_overlap_raises_a_clear_error():
+    run = Realization(Scene(**{**SMALL, "overlap_limit": 1e-4}), 2, packing_cache=False)
+    with pytest.raises(KernelError) as info:
+        run.run(0.5)
+    assert info.value.cause == "overlap"
+    assert "outlet_width=0.025" in str(info.value) and "fix:" in str(info.value)
+
+
+def test_fields_are_accumulated_only_when_asked(jamming_run):
+    scene, plain = jamming_run
+    assert plain.fields is None
+    r = Realization(scene.replace(fields=True, max_time=0.4), 4).run(0.5)
+    f = r.fields
+    ny, nx = f["speed_mean"].shape
+    assert len(f["x_edges"]) == nx + 1 and len(f["y_edges"]) == ny + 1
+    seen = f["window_count"] > 0
+    assert seen.sum() > 10
+    assert np.isfinite(f["speed_mean"][seen]).all() and np.isnan(f["speed_mean"][~seen]).all()
+    assert (f["speed_mean"][seen] >= 0).all() and (f["pressure_mean"][seen] >= 0).all()
+    # Grains accelerate towards the outlet: the fastest cell is near it, below y = 3 cm.
+    iy, ix = np.unravel_index(np.nanargmax(f["speed_mean"]), f["speed_mean"].shape)
+    assert f["y_edges"][iy] < 0.03 and abs(f["x_edges"][ix]) < 0.03
+    # Deep in the packing the grains carry more than their own weight.
+    assert np.nanmax(f["pressure_mean"]) > 1.0
+
+
+@pytest.mark.parametrize("key,value,allowed", [
+    ("restitution", 0.0, "(0, 1]"), ("restitution", 1.5, "(0, 1]"), ("friction", -0.1, ">= 0"),
+    ("outlet_width", 0.0, "> 0"), ("wall_angle", 90.0, "[0, 90)"), ("n_grains", 0, "at least 1"),
+    ("steps_per_collision", 3.0, "steps_per_collision ≥"), ("integrator", "rk4", "'gear4'"),
+    ("friction_model", "sticky", "'static'"),
+])
+def test_invalid_scene_is_refused_naming_the_key(key, value, allowed):
+    with pytest.raises(SceneError) as info:
+        Scene(**{key: value})
+    assert info.value.key == key and key in str(info.value) and allowed in str(info.value)
+
+
+def test_unknown_and_mistyped_keys_are_refused():
+    with pytest.raises(SceneError, match="did you mean 'outlet_width'"):
+        Scene.from_dict({"outlet_widht": 0.03})
+    with pytest.raises(SceneError, match="'n_grains': must be a whole number"):
+        Scene.from_dict({"n_grains": 10.5})
+    with pytest.raises(SceneError, match="'fields': must be true or false"):
+        Scene.from_dict({"fields": "yes"})
+
+
+def test_hertz_collision_time_is_reported():
+    # The MODEL's formula with the large grain's mass gives 8.9e-4 s; the published 8.0e-4 s
+    # is the default collision_time.
+    assert Scene().hertz_collision_time == pytest.approx(8.91e-4, rel=0.01)
+    assert Scene().collision_time == 8.0e-4
