@@ -31,6 +31,33 @@ from . import (convergence, data, fields, figures, flux, jamprob, jamrate, survi
 
 REPORT_DIR = "report"
 
+SURVIVAL_METHOD = (
+    "Survival times pooled over each point's finished realizations. τ̂ is the maximum-likelihood "
+    "mean of an exponential law with each realization's final flowing interval right-censored, "
+    "with an exact (Poisson/χ²) interval; the algebraic mean drops those intervals. Goodness of "
+    "fit: Kolmogorov distance between Kaplan–Meier and exp(−t/τ̂), parametric bootstrap with "
+    "refitting and the same censoring; Weibull against exponential by likelihood ratio. Points "
+    "with fewer than 10 jams are not judged.")
+RATE_METHOD = (
+    "Jams per second of flow in bins of equal flowing time (jammed and shaking periods are not "
+    "exposure). Constant rate tested against a piecewise-constant rate (χ², B − 1 d.o.f.) and "
+    "against a log-linear trend (χ², 1 d.o.f.).")
+JAMPROB_METHOD = (
+    "Jams per grain discharged, exact intervals; zero-jam points give upper bounds. Poisson GLM "
+    "with the grains discharged as exposure, one observation per realization, x = D/d: "
+    "exponential exp(α − a x) and gaussian exp(α − b x²) compared by AIC and each tested "
+    "against the model with both terms. D*: outlet width with one expected jam per hopper-full, "
+    "Fieller-type interval.")
+FLUX_METHOD = (
+    "Steady flux: the kernel's rule, mass leaving between the 10 % and 90 % exit quantiles over "
+    "that interval less shaking time. Point errors by bootstrap over realizations. Beverloo "
+    "V = C ρ_b √g (D − k d)^{3/2} fitted per curve with each realization's measured ρ_b and d, "
+    "constant relative scatter estimated from the residuals, Student-t intervals.")
+CONVERGENCE_METHOD = (
+    "Relative standard error of each headline statistic after each realization, against the "
+    "core-hours spent (discharge plus settling wall time); realizations needed from the 1/√r "
+    "law.")
+
 
 def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
                  n_resamples: int = 499, seed: int = 0, max_field_maps: int = 4) -> Path:
@@ -75,16 +102,18 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
     fits: dict = {"campaign": _campaign_info(ds, counts), "confidence": confidence}
 
     page.section("Campaign", _status_text(ds, counts, pts))
+    page.summary_here()
     page.table(report_dir, "tasks_per_point",
                tables.flat(pts, ["n_tasks", "n_finished"]), "Realizations per grid point")
     if n_finished == 0:
-        page.para("No realization has finished yet: there is nothing to analyse.")
+        page.add_summary("No realization has finished yet: there is nothing to analyse.")
         return page.write(report_dir, fits)
 
     # --- survival -----------------------------------------------------------------------
     surv = survival.fit(ds, confidence=confidence, n_resamples=n_resamples, seed=seed)
     fits["survival"] = _records(surv)
-    page.section("Survival times", _survival_text(surv, confidence))
+    page.add_summary(_survival_text(surv, confidence))
+    page.section("Survival times", SURVIVAL_METHOD)
     page.table(report_dir, "survival", tables.flat(surv, [
         "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
         "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
@@ -117,7 +146,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
                     "Survival functions (log scale): a straight line is an exponential law.")
 
     # --- jam rate against time and grains --------------------------------------------------
-    page.section("Jam rate against elapsed time and grains remaining", "")
+    page.section("Jam rate against elapsed time and grains remaining", RATE_METHOD)
     rate_texts = []
     fits["jam_rate"] = {}
     for axis in ("time", "grains"):
@@ -130,7 +159,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
             f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
         page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
                     "Jams per second of flow in bins of equal flowing time.")
-    page.para(" ".join(rate_texts))
+    page.add_summary(" ".join(rate_texts))
 
     # --- jam probability ---------------------------------------------------------------------
     prob_points = jamprob.per_point(ds, confidence)
@@ -138,7 +167,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
     fits["jam_probability"] = {"points": _records(prob_points),
                                "curves": _records_2d(prob_fit),
                                "diameter": prob_fit.attrs["diameter"]}
-    page.section("Jam probability against outlet width", _jamprob_text(prob_points, prob_fit))
+    page.add_summary(_jamprob_text(prob_points, prob_fit))
+    page.section("Jam probability against outlet width", JAMPROB_METHOD)
     page.table(report_dir, "jam_probability", tables.flat(prob_points, [
         "n_realizations", "n_jams", "grains_discharged", "jam_probability",
         "jam_probability_low", "jam_probability_high", "jams_per_hopper"]),
@@ -154,7 +184,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
     flux_fit = flux.fit(ds, flux_points, confidence)
     fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
         flux_fit.drop_vars("curve_points"), dim="curve"), "rule": flux_points.attrs["rule"]}
-    page.section("Mass flux and the Beverloo law", _flux_text(flux_fit))
+    page.add_summary(_flux_text(flux_fit))
+    page.section("Mass flux and the Beverloo law", FLUX_METHOD)
     page.table(report_dir, "mass_flux", tables.flat(flux_points, [
         "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
         "bulk_density", "mean_diameter"]),
@@ -205,7 +236,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
     plan = convergence.plan(ds, target)
     hist = convergence.history(ds)
     fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
-    page.section("Error against run time", _convergence_text(plan, target))
+    page.add_summary(_convergence_text(plan, target))
+    page.section("Error against run time", CONVERGENCE_METHOD)
     page.table(report_dir, "convergence", _plan_frame(plan),
                f"Relative standard errors and realizations needed for {100 * target:g} %")
     page.figure(report_dir, "convergence", figures.convergence(hist, target),
@@ -293,17 +325,26 @@ def _rate_text(rate, axis, confidence) -> str:
                                >= rate.attrs["min_jams"])
     rejected = [i for i in range(rate.sizes["point"]) if judged[i] and p[i] < 1 - confidence]
     text = (f"Against {what}: {int(judged.sum())} points have enough jams to test a constant "
-            f"rate; it is rejected at {len(rejected)}")
+            f"rate; it is rejected at {len(rejected)} of them")
     if rejected:
         text += " (" + "; ".join(data.describe_point(rate, i) for i in rejected) + ")"
     return text + "."
 
 
+def _curve_name(fit, c) -> str:
+    parts = []
+    for n in fit.coords:
+        if n in ("curve", "law") or fit[n].dims != ("curve",):
+            continue
+        value = data.plain(fit[n].values[c])
+        parts.append(f"θ = {value:g}°" if n == "wall_angle" else f"{n} = {value}")
+    return ", ".join(parts)
+
+
 def _jamprob_text(points, fit) -> str:
     text = []
     for c in range(fit.sizes["curve"]):
-        label = ", ".join(f"{n} = {data.plain(fit[n].values[c])}" for n in fit.coords
-                          if n not in ("curve", "law") and fit[n].dims == ("curve",))
+        label = _curve_name(fit, c)
         verdict = str(fit["verdict"].values[c])
         best = str(fit["preferred_law"].values[c])
         line = f"{label or 'All points'}: {verdict}."
@@ -324,7 +365,8 @@ def _jamprob_text(points, fit) -> str:
     zero = points["n_jams"].values == 0
     zero &= points["grains_discharged"].values > 0
     if zero.any():
-        text.append(f"{int(zero.sum())} points had no jam; that bounds the jam probability "
+        many = zero.sum() > 1
+        text.append(f"{int(zero.sum())} point{'s' if many else ''} had no jam; that bounds the jam probability "
                     "from above but does not show a critical width D_c beyond which no jam "
                     "occurs: a law that keeps falling predicts the same zero counts.")
     return " ".join(text)
@@ -333,11 +375,9 @@ def _jamprob_text(points, fit) -> str:
 def _flux_text(fit) -> str:
     lines = []
     for c in range(fit.sizes["curve"]):
-        label = ", ".join(f"{n} = {data.plain(fit[n].values[c])}" for n in fit.coords
-                          if n != "curve" and fit[n].dims == ("curve",))
+        label = _curve_name(fit, c)
         lines.append(f"{label}: {fit['verdict'].values[c]}.")
-    return ("Beverloo fits use the measured bulk density and mean diameter of each point's "
-            "packings. " + " ".join(lines))
+    return "Beverloo law: " + " ".join(lines)
 
 
 def _convergence_text(plan, target) -> str:
@@ -456,15 +496,27 @@ def _campaign_info(ds, counts):
 
 # --- the page -----------------------------------------------------------------------------------
 
+_SUMMARY_MARK = "<!-- summary -->"
+
+
 class _Page:
     """Collects sections, tables and figures, and writes index.html and fits.json."""
 
     def __init__(self, ds):
         self.parts: list[str] = []
+        self.summary: list[str] = []
         self.title = f"Campaign report: {ds.attrs.get('campaign_name', 'hopperflow')}"
         self.provenance = {k: ds.attrs[k] for k in (
             "campaign_name", "git_commit", "hopperflow_version", "started", "finished", "host")
             if k in ds.attrs}
+
+    def summary_here(self):
+        """Mark where the summary list goes (it is filled as the estimators run)."""
+        self.parts.append(_SUMMARY_MARK)
+
+    def add_summary(self, text):
+        if text:
+            self.summary.append(text)
 
     def section(self, title, text):
         self.parts.append(f"<h2>{_esc(title)}</h2>")
@@ -496,7 +548,9 @@ class _Page:
         (directory / "fits.json").write_text(json.dumps(fits, indent=1, allow_nan=False,
                                                         default=_json_value), encoding="utf-8")
         meta = ", ".join(f"{k}: {v}" for k, v in self.provenance.items())
-        body = "\n".join(self.parts)
+        summary = ("<h2>What the data do and do not support</h2><ul>"
+                   + "".join(f"<li>{_esc(item)}</li>" for item in self.summary) + "</ul>")
+        body = "\n".join(self.parts).replace(_SUMMARY_MARK, summary)
         page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{_esc(self.title)}</title>
 <style>

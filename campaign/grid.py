@@ -272,6 +272,8 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
 
     def error(message, table=None, key=None, index=None):
         line = locate.find(table, key, index)
+        if line is None and table is None and key is not None:
+            line = locate.find(key)  # a top-level table: its header line
         name = f"{table}.{key}" if table and key else (key or table)
         return GridError(message, key=name, line=line, path=where)
 

@@ -44,6 +44,13 @@ class RunOptions:
 
 def run_campaign(options: RunOptions) -> int:
     stop = StopFlag().install()
+    try:
+        return _run_campaign(options, stop)
+    finally:
+        stop.restore()
+
+
+def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
     from campaign.comm import MPIUnavailable, world
 
     try:
@@ -77,7 +84,9 @@ def run_campaign(options: RunOptions) -> int:
         from campaign.worker import worker_loop
 
         worker_loop(comm, store, settings, stop, packing_cache=cache)
-        return EXIT_OK
+        # An interrupted rank says so itself: under a signal, Hydra's mpiexec may report the
+        # status of whichever rank exits first rather than the highest.
+        return EXIT_INCOMPLETE if stop else EXIT_OK
 
     lock = None
     try:

@@ -67,6 +67,12 @@ class StopFlag:
                 self._previous[s] = signal.signal(s, self._handler)
         return self
 
+    def restore(self) -> None:
+        for s, previous in self._previous.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(s, previous)
+        self._previous = {}
+
     def _handler(self, signum, frame) -> None:
         self.signum = signum
 

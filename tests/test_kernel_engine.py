@@ -45,8 +45,8 @@ def test_cell_list_forces_equal_naive_all_pairs(model):
 
 def test_elastic_frictionless_gas_conserves_energy():
     """e = 1, μ = 0: 64 grains bouncing in a closed box of wall particles without gravity.
-    Over ~1,900 collisions (0.4 s) the energy drifts by less than 0.2 % (Verlet) and 0.5 %
-    (Gear), and it is bounded, not growing."""
+    Over 0.4 s (~1,900 collisions) kinetic plus elastic energy stays within 0.1 % of its start
+    for both integrators (measured: 4.6e-4 Verlet, 2.8e-4 Gear)."""
     rng = np.random.default_rng(5)
     d_l = Scene().large_diameter
     side = 0.12
@@ -71,8 +71,8 @@ def test_elastic_frictionless_gas_conserves_energy():
             energy = system.kinetic_energy() + system.potential_energy()
             history.append(energy / e0 - 1)
         drifts[integrator] = np.abs(history).max()
-    assert drifts["verlet"] < 2e-3, drifts
-    assert drifts["gear4"] < 5e-3, drifts
+    assert drifts["verlet"] < 1e-3, drifts
+    assert drifts["gear4"] < 1e-3, drifts
 
 
 def test_repeat_is_bit_identical_and_seeds_differ(tmp_path):
