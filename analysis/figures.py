@@ -346,10 +346,13 @@ def field_maps(avg: xr.Dataset, i: int, outline: list[np.ndarray]) -> Figure:
     axes = fig.subplots(2, 4, squeeze=False)
     x = avg["field_x"].values[i]
     y = avg["field_y"].values[i]
+    # Tasks with fewer cells than the widest grid are padded with NaN centres.
+    x_ok, y_ok = np.isfinite(x), np.isfinite(y)
+    x, y = x[x_ok], y[y_ok]
     for col, (q, (units, label)) in enumerate(fields_mod.QUANTITIES.items()):
         for row, stat in enumerate(("mean", "std")):
             ax = axes[row, col]
-            values = avg[f"{q}_{stat}"].values[i]
+            values = avg[f"{q}_{stat}"].values[i][np.ix_(y_ok, x_ok)]
             diverging = q in ("vx", "vy") and stat == "mean"
             if diverging:
                 bound = np.nanmax(np.abs(values)) if np.isfinite(values).any() else 1.0

@@ -289,9 +289,13 @@ def _survival_text(surv, confidence) -> str:
     few = [i for i in range(n) if 0 < surv["n_jams"].values[i] < min_jams]
     none = [i for i in range(n) if surv["n_jams"].values[i] == 0
             and surv["n_realizations"].values[i] > 0]
-    text = [f"{len(judged)} of {n} points have at least {min_jams} jams; at "
-            f"{len(exp_ok)} of them the survival times are consistent with an exponential law "
-            f"(a Poisson process) at the {100 * (1 - confidence):g} % level."]
+    if judged:
+        text = [f"{len(judged)} of {n} points have at least {min_jams} jams; at "
+                f"{len(exp_ok)} of them the survival times are consistent with an exponential "
+                f"law (a Poisson process) at the {100 * (1 - confidence):g} % level."]
+    else:
+        text = [f"No point has {min_jams} jams yet: whether survival times are exponential "
+                "cannot be judged anywhere."]
     rejected = [i for i in judged if i not in exp_ok]
     if rejected:
         text.append("Not exponential: " + "; ".join(
@@ -308,7 +312,7 @@ def _survival_text(surv, confidence) -> str:
     biased = [i for i in range(n) if np.isfinite(ratio[i])
               and surv["mean_survival_algebraic"].values[i] < surv["mean_survival_low"].values[i]]
     if biased:
-        text.append(f"At {len(biased)} points the algebraic mean (the seed paper's) lies below "
+        text.append(f"At {len(biased)} point{'s' if len(biased) > 1 else ''} the algebraic mean (the seed paper's) lies below "
                     "the interval of the censored estimate: dropping each realization's final "
                     "uncensored interval biases it low.")
     tests = np.isfinite(surv["gof_pvalue"].values).sum()
@@ -324,6 +328,8 @@ def _rate_text(rate, axis, confidence) -> str:
     judged = np.isfinite(p) & (np.nansum(rate["n_jams"].values, axis=1)
                                >= rate.attrs["min_jams"])
     rejected = [i for i in range(rate.sizes["point"]) if judged[i] and p[i] < 1 - confidence]
+    if not judged.any():
+        return f"Against {what}: no point has enough jams to test a constant rate."
     text = (f"Against {what}: {int(judged.sum())} points have enough jams to test a constant "
             f"rate; it is rejected at {len(rejected)} of them")
     if rejected:
@@ -354,10 +360,12 @@ def _jamprob_text(points, fit) -> str:
             hi = fit["critical_width_high"].sel(law=best).values[c]
             n0 = fit["hopper_grains"].values[c]
             if np.isfinite(d):
-                hi_text = f"{100 * hi:.3g}" if np.isfinite(hi) else "unbounded"
-                lo_text = f"{100 * lo:.3g}" if np.isfinite(lo) else "unbounded"
+                if np.isfinite(lo) and np.isfinite(hi):
+                    interval = f"[{100 * lo:.3g}, {100 * hi:.3g}] cm"
+                else:
+                    interval = "(interval unbounded: the data do not pin it down)"
                 line += (f" One jam per hopper-full ({int(n0)} grains) is expected at "
-                         f"D* = {100 * d:.3g} cm [{lo_text}, {hi_text}] ({best} law)"
+                         f"D* = {100 * d:.3g} cm {interval} ({best} law)"
                          + (", an extrapolation beyond the widths run"
                             if d > points["outlet_width"].max() or d < points["outlet_width"].min()
                             else "") + ".")
@@ -387,11 +395,16 @@ def _convergence_text(plan, target) -> str:
                 "more realizations.")
     worst = np.unravel_index(np.nanargmax(more), more.shape)
     stat = str(plan["statistic"].values[worst[1]])
+    undefined = np.isnan(plan["relative_error"].sel(statistic="mean_survival").values)
+    undefined &= plan["n_realizations"].values > 0
+    note = (f" At {int(undefined.sum())} point{'s' if undefined.sum() > 1 else ''} no jam has "
+            "been seen, so the jam statistics' error is not yet defined there; they will need "
+            "more still." if undefined.any() else "")
     return (f"For a {100 * target:g} % relative error in every statistic the most expensive "
             f"point is {data.describe_point(plan, worst[0])}, where {stat.replace('_', ' ')} "
             f"needs about {int(plan['more_realizations'].values[worst])} more realizations "
             f"({more[worst]:.3g} core-hours). Statistics driven by jams at large outlets "
-            "converge slowest: their error is 1/√(number of jams).")
+            "converge slowest: their error is 1/√(number of jams)." + note)
 
 
 # --- tables -------------------------------------------------------------------------------
