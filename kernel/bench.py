@@ -71,13 +71,15 @@ def dense_discharge(scene: Scene, seed: int, warmup: float) -> Realization:
     """A realization of ``scene`` settled (from the cache when possible) and discharging for
     ``warmup`` simulated seconds."""
     run = Realization(scene, seed)
-    while run.phase == "settling":
-        run.advance(1.0)
+    run.settle()
     run.advance(warmup)
     return run
 
 
-def lammps_rate(run: Realization, steps: int) -> dict:
+def lammps_rate(run: Realization, steps: int, warmup_steps: int = 2000) -> dict:
+    """LAMMPS (gran/hooke/history, normal force clipped like ours, frozen wall particles,
+    grains removed below the exit line) from the state of ``run``; springs rebuild during
+    ``warmup_steps``; best of 3 timed runs, as for our kernel."""
     from .lammps_bench import run_lammps
 
     st = run._state
@@ -88,6 +90,7 @@ def lammps_rate(run: Realization, steps: int) -> dict:
     return run_lammps(
         grain_position=st["x"][:n, 0][alive].copy(),
         grain_velocity=(st["x"][:n, 1][alive] / dt).copy(),
+        grain_angular_velocity=(st["phi"][:n, 1][alive] / dt).copy(),
         grain_diameter=(2 * st["radius"][:n][alive]).copy(),
         wall_position=st["wall_base"].copy(),
         wall_diameter=scene.wall_particle_diameter,
@@ -96,7 +99,8 @@ def lammps_rate(run: Realization, steps: int) -> dict:
         tangential_stiffness=scene.tangential_stiffness,
         normal_damping=scene.normal_damping, wall_normal_damping=scene.wall_normal_damping,
         friction=scene.friction, wall_friction=scene.wall_friction,
-        time_step=dt, n_steps=steps,
+        time_step=dt, n_steps=steps, warmup_steps=warmup_steps, repeats=3,
+        exit_y=-scene.exit_depth, clip_normal=True,
         skin=scene.neighbour_skin * scene.small_diameter)
 
 

@@ -210,6 +210,14 @@ class Realization:
             self._flow(steps)
         return self.finished
 
+    def settle(self) -> None:
+        """Settle the packing (or load it from the cache) and open the outlet, without
+        discharging."""
+        if self._state is None:
+            self._start()
+        while self.phase == "settling":
+            self._settle(1.0)
+
     def run(self, chunk: float = 1.0, callback=None) -> RunResult:
         """Advance to the end (calling ``callback(self)`` after each chunk) and return the
         result."""

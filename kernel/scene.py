@@ -91,7 +91,8 @@ class Scene:
     """Poisson ratio σ."""
     collision_time: float = 8.0e-4
     """Collision time τ_c of the linear model for two large grains, s; sets k_n = π² m_l/(2τ_c²).
-    The Hertz estimate from Y and σ is reported as :attr:`hertz_collision_time`."""
+    0 means: use the Hertz collision time from Y and σ (:attr:`hertz_collision_time`, which is
+    reported either way), so that Y sets the stiffness."""
     restitution: float = 0.5
     """Normal restitution e_n between grains, in (0, 1]."""
     friction: float = 0.8
@@ -187,9 +188,14 @@ class Scene:
         return self.grain_mass(self.small_diameter)
 
     @property
+    def contact_time(self) -> float:
+        """τ_c in use, s: collision_time, or the Hertz time when collision_time is 0."""
+        return self.collision_time if self.collision_time > 0 else self.hertz_collision_time
+
+    @property
     def normal_stiffness(self) -> float:
         """k_n = π² m_l/(2 τ_c²), N/m: τ_c is the undamped half period of two large grains."""
-        return math.pi**2 * self.large_mass / (2.0 * self.collision_time**2)
+        return math.pi**2 * self.large_mass / (2.0 * self.contact_time**2)
 
     @property
     def tangential_stiffness(self) -> float:
@@ -201,17 +207,17 @@ class Scene:
     @property
     def normal_damping(self) -> float:
         """γ_n = −2 ln(e_n)/τ_c between grains, 1/s."""
-        return -2.0 * math.log(self.restitution) / self.collision_time
+        return -2.0 * math.log(self.restitution) / self.contact_time
 
     @property
     def wall_normal_damping(self) -> float:
         """γ_n = −2 ln(e_w)/τ_c between a grain and a wall particle, 1/s."""
-        return -2.0 * math.log(self.wall_restitution) / self.collision_time
+        return -2.0 * math.log(self.wall_restitution) / self.contact_time
 
     @property
     def time_step(self) -> float:
         """Δt = τ_c/δ, s."""
-        return self.collision_time / self.steps_per_collision
+        return self.contact_time / self.steps_per_collision
 
     @property
     def check_time(self) -> float:
@@ -296,7 +302,7 @@ class Scene:
             "time_step": self.time_step,
             "max_stable_time_step": self.max_stable_time_step(),
             "check_time": self.check_time,
-            "collision_time": self.collision_time,
+            "collision_time": self.contact_time,
             "hertz_collision_time": self.hertz_collision_time,
         }
 
@@ -351,7 +357,7 @@ def _validate(s: Scene) -> None:
     _require(s.n_grains >= 1, "n_grains", f"must be at least 1, got {s.n_grains}")
     _require(s.n_grains <= 2_000_000, "n_grains", f"must be at most 2,000,000, got {s.n_grains}")
     for key in ("hopper_width", "outlet_width", "wall_particle_diameter", "small_diameter",
-                "large_diameter", "thickness", "density", "youngs_modulus", "collision_time",
+                "large_diameter", "thickness", "density", "youngs_modulus",
                 "steps_per_collision", "max_time", "shake_period", "sample_interval",
                 "field_window", "settle_speed", "max_settle_time", "exit_depth",
                 "neighbour_skin", "overlap_limit", "wall_particle_spacing"):
@@ -361,6 +367,8 @@ def _validate(s: Scene) -> None:
              f"must be in [0, 90) degrees, got {s.wall_angle!r}")
     _require(s.outlet_width < s.hopper_width, "outlet_width",
              f"must be smaller than hopper_width = {s.hopper_width} m, got {s.outlet_width!r}")
+    _require(s.collision_time >= 0.0, "collision_time",
+             f"must be > 0, or 0 for the Hertz time from youngs_modulus, got {s.collision_time!r}")
     _require(s.small_diameter <= s.large_diameter, "small_diameter",
              f"must not exceed large_diameter = {s.large_diameter} m, got {s.small_diameter!r}")
     _require(s.large_diameter <= 4.0 * s.small_diameter + 1e-15, "large_diameter",
@@ -400,7 +408,7 @@ def _validate(s: Scene) -> None:
              f"must be at least one time step ({s.time_step:.3g} s), got {s.field_window!r}")
     dt_max = s.max_stable_time_step()
     if s.time_step > dt_max:
-        delta_min = s.collision_time / dt_max
+        delta_min = s.contact_time / dt_max
         raise SceneError(
             "steps_per_collision",
             f"δ = {s.steps_per_collision:g} gives Δt = {s.time_step:.3g} s, unsafe for the "

@@ -69,8 +69,8 @@ def _parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.
     e_n, e_w = scene.restitution, scene.wall_restitution
     if lid_closed:
         e_n, e_w = min(e_n, SETTLE_RESTITUTION), min(e_w, SETTLE_RESTITUTION)
-    prm[L.P_GAMMA_N] = -2.0 * math.log(e_n) / scene.collision_time
-    prm[L.P_GAMMA_W] = -2.0 * math.log(e_w) / scene.collision_time
+    prm[L.P_GAMMA_N] = -2.0 * math.log(e_n) / scene.contact_time
+    prm[L.P_GAMMA_W] = -2.0 * math.log(e_w) / scene.contact_time
     prm[L.P_MU] = scene.friction
     prm[L.P_MU_W] = scene.wall_friction
     prm[L.P_GRAVITY] = GRAVITY
