@@ -256,7 +256,11 @@ def weibull_test(iv: Intervals):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        shape, _, scale = stats.weibull_min.fit(censored_data, floc=0)
+        try:
+            shape, _, scale = stats.weibull_min.fit(censored_data, floc=0)
+        except (ValueError, RuntimeError, stats.FitError):
+            # e.g. all intervals equal: no Weibull maximum; the test is undefined, not failed.
+            return np.nan, np.nan, np.nan, np.nan
     loglik_w = (stats.weibull_min.logpdf(iv.observed, shape, scale=scale).sum()
                 + stats.weibull_min.logsf(iv.censored, shape, scale=scale).sum())
     tau = iv.exposure / n
