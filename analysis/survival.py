@@ -197,7 +197,8 @@ def goodness_of_fit(iv: Intervals, n_resamples: int = 499, rng=None):
     Each resample redraws every realization's jams as a Poisson process of rate 1/τ̂ over
     that realization's flowing duration, so the number of jams and the censoring are
     reproduced as they arise; τ is refitted on each resample, so the test accounts for the
-    estimated parameter.
+    estimated parameter. Without censored intervals this is the Lilliefors test of an
+    exponential law, done by :func:`scipy.stats.goodness_of_fit` (statistic "ks").
 
     Returns
     -------
@@ -208,6 +209,12 @@ def goodness_of_fit(iv: Intervals, n_resamples: int = 499, rng=None):
     n = iv.observed.size
     if n == 0:
         return np.nan, np.nan
+    if iv.censored.size == 0:
+        # No censoring (e.g. every run ended at a jam, shaking off): the survival times are a
+        # plain exponential sample and scipy's Monte Carlo test does exactly this job.
+        result = stats.goodness_of_fit(stats.expon, iv.observed, known_params={"loc": 0.0},
+                                       statistic="ks", n_mc_samples=n_resamples, rng=rng)
+        return float(result.statistic), float(result.pvalue)
     tau = iv.exposure / n
     times = np.concatenate([iv.observed, iv.censored])
     events = np.concatenate([np.ones(n, bool), np.zeros(iv.censored.size, bool)])

@@ -144,3 +144,15 @@ def test_kaplan_meier_matches_empirical_survival_without_censoring():
     np.testing.assert_allclose(km["survival"].values, empirical[np.unique(times, return_index=True)[1]],
                                atol=1e-12)
     assert np.all(km["survival_low"].values[:-1] <= km["survival"].values[:-1] + 1e-12)
+
+
+def test_uncensored_survival_times_use_scipy_goodness_of_fit():
+    # Runs that all end at a jam (shaking off) leave no censored interval.
+    rng = np.random.default_rng(8)
+    accept = reject = 0
+    for _ in range(10):
+        x = rng.exponential(2.0, 60)
+        accept += survival.goodness_of_fit(Intervals(x, np.zeros(0), x.copy()), 99, rng)[1] > 0.05
+        y = rng.weibull(0.5, 60)
+        reject += survival.goodness_of_fit(Intervals(y, np.zeros(0), y.copy()), 99, rng)[1] < 0.05
+    assert accept >= 8 and reject >= 9
