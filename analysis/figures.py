@@ -258,7 +258,8 @@ def beverloo_k(fit: xr.Dataset) -> Figure:
     ax_c.set_title("C(θ) (bars: 95 %)", fontsize=10)
     for ax in (ax_k, ax_c):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if others:      # one series per value of the other axes: say which is which
+            ax.legend(fontsize=7)
     return fig
 
 
