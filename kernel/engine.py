@@ -26,7 +26,7 @@ PARK_X = 1.0e3
 stale list entries can never overlap; they are dropped at the next list rebuild."""
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract", "arcp", "nsz"})
 def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     """Contact forces and torques on every grain. Returns RUNNING or ERR_OVERLAP."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains

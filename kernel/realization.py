@@ -21,10 +21,12 @@ import numpy as np
 
 from . import layout as L
 from . import state as S
+from .jitcache import source_hash
 from .scene import GRAVITY, Scene
 
 PACKING_FORMAT = 1
-"""Bump when a change to the kernel changes settled packings, to invalidate cached ones."""
+"""Bump when the state layout changes, to invalidate cached packings (a change to the
+compiled kernels' source invalidates them by itself: the key includes its hash)."""
 SETTLE_CHECK_INTERVAL = 0.02
 """Settling is checked for rest every this many simulated seconds."""
 
@@ -115,6 +117,8 @@ def packing_key(scene: Scene, seed: int) -> str:
     relevant["settle_wall_restitution"] = min(scene.wall_restitution, S.SETTLE_RESTITUTION)
     relevant["seed"] = int(seed)
     relevant["format"] = PACKING_FORMAT
+    # Any change to the compiled kernels changes packings at the bit level.
+    relevant["kernel_source"] = source_hash()
     text = json.dumps(relevant, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 

@@ -95,7 +95,9 @@ def _parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.
     prm[L.P_FIELD_CELL] = fcell
     prm[L.P_FIELD_X_LO] = -0.5 * scene.hopper_width
     prm[L.P_FIELD_Y_LO] = -2.0 * d_l
-    prm[L.P_ARCH_HEIGHT] = 2.0 * d_l
+    # A jam with no grain anywhere in the column over the opening is no arch: the grains left
+    # cannot reach the outlet (stalled). An arch spans the opening, so crosses that column.
+    prm[L.P_ARCH_HEIGHT] = hopper.wall_top + 2.0 * d_l
     prm[L.P_SIDE_X] = 0.5 * scene.hopper_width + r_w
     prm[L.P_TOP_Y] = hopper.wall_top + 2.0 * d_l
 
