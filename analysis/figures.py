@@ -40,6 +40,13 @@ def _colours(n):
     return [_CMAP(x) for x in np.linspace(0.05, 0.85, max(n, 1))]
 
 
+def _dodge(values_cm, c, n_curves):
+    """Shift curve c sideways by a little so that markers of different curves do not hide
+    each other (1 % of the plotted range per curve)."""
+    span = np.nanmax(values_cm) - np.nanmin(values_cm) if np.size(values_cm) > 1 else 1.0
+    return values_cm + (c - (n_curves - 1) / 2) * 0.01 * (span if span > 0 else 1.0)
+
+
 def survival_curves(ds: xr.Dataset, surv: xr.Dataset, members, km_of) -> Figure:
     """Kaplan–Meier survival (log scale) with band and fitted exponential, one curve's points.
 
@@ -89,8 +96,8 @@ def mean_survival(surv: xr.Dataset) -> Figure:
     fig = Figure(figsize=(7.5, 5))
     ax = fig.add_subplot()
     groups = data.group_points(surv)
-    for colour, members in zip(_colours(len(groups)), groups):
-        D = 100 * surv["outlet_width"].values[members]
+    for c, (colour, members) in enumerate(zip(_colours(len(groups)), groups)):
+        D = _dodge(100 * surv["outlet_width"].values[members], c, len(groups))
         tau = surv["mean_survival"].values[members]
         low = surv["mean_survival_low"].values[members]
         high = surv["mean_survival_high"].values[members]
@@ -127,12 +134,13 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
         p = points["jam_probability"].values[members]
         low = points["jam_probability_low"].values[members]
         high = points["jam_probability_high"].values[members]
+        shown = _dodge(100 * D, c, len(groups))
         jams = p > 0
-        ax.errorbar(100 * D[jams], p[jams], yerr=[p[jams] - low[jams], high[jams] - p[jams]],
+        ax.errorbar(shown[jams], p[jams], yerr=[p[jams] - low[jams], high[jams] - p[jams]],
                     fmt="o", color=colour, capsize=3, label=f"{label}")
         zero = (p == 0) & np.isfinite(high)
         if zero.any():
-            ax.plot(100 * D[zero], high[zero], "v", color=colour, markersize=9,
+            ax.plot(shown[zero], high[zero], "v", color=colour, markersize=9,
                     label=f"{label}: no jams (95 % upper bound)")
         grid = np.linspace(D.min(), D.max(), 100)
         for law, style in styles.items():
@@ -143,6 +151,13 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
         if np.isfinite(n0):
             ax.axhline(1 / n0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_yscale("log")
+    # Keep the measured range in view: a steep fitted law must not squash the data.
+    seen = np.concatenate([points["jam_probability_low"].values,
+                           points["jam_probability"].values,
+                           points["jam_probability_high"].values])
+    seen = seen[np.isfinite(seen) & (seen > 0)]
+    if seen.size:
+        ax.set_ylim(seen.min() / 3, seen.max() * 3)
     ax.set_xlabel("outlet width D (cm)")
     ax.set_ylabel("jam probability per grain discharged")
     ax.set_title("Jam probability (bars: exact 95 %); dotted: one jam per hopper-full",

@@ -129,10 +129,19 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
         curve_jams[c] = counts.sum()
         hopper[c] = np.median(ds["n_grains"].values[tasks]) if tasks.any() else np.nan
         n_widths = np.unique(x[exposure > 0]).size
-        if curve_jams[c] == 0 or n_widths < 2:
+        # With jams at a single width the likelihood rises for ever as the fall-off steepens:
+        # the maximum is at infinity, so there is no fit to report, only bounds.
+        jam_widths = np.unique(x[counts > 0]).size
+        if curve_jams[c] == 0 or n_widths < 2 or jam_widths < 2:
             preferred.append("")
-            verdicts.append("no jams on this curve: no law can be fitted" if curve_jams[c] == 0
-                            else "fewer than two outlet widths finished: no fit")
+            if curve_jams[c] == 0:
+                verdicts.append("no jams on this curve: no law can be fitted")
+            elif n_widths < 2:
+                verdicts.append("fewer than two outlet widths finished: no fit")
+            else:
+                verdicts.append("jams at a single outlet width only: how fast the jam "
+                                "probability falls with D is not determined (see the per-point "
+                                "upper bounds)")
             continue
         full = poisson_fit(counts, exposure, np.column_stack([np.ones_like(x), x, x**2])) \
             if n_widths >= 3 else None

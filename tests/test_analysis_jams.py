@@ -120,3 +120,13 @@ def test_jam_rate_exposure_is_the_flowing_time():
         flowing = survival.intervals(ds, point).exposure
         assert np.nansum(rate["exposure"].values[i]) == pytest.approx(flowing, rel=1e-9)
         assert np.nansum(rate["n_jams"].values[i]) == survival.intervals(ds, point).observed.size
+
+
+def test_jams_at_a_single_width_give_no_fit():
+    # The likelihood has its maximum at an infinitely steep fall-off: report no law.
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.08, 0.09), wall_angles=(60.0,),
+                                 n_realizations=2, seed=3)
+    assert (jamprob.per_point(ds)["n_jams"].values > 0).sum() == 1
+    fit = jamprob.fit(ds)
+    assert np.isnan(fit["coefficient"].values).all()
+    assert "single outlet width" in str(fit["verdict"].values[0])
