@@ -3,7 +3,7 @@
 ::
 
     campaign GRID.toml [--fresh] [--retry-failed] [--output DIR] [--no-report] [--no-gather]
-    campaign plan GRID.toml [--ranks N] [--tasks]
+    campaign plan GRID.toml [--ranks N] [--tasks] [--rate GRAIN_STEPS_PER_S]
     campaign status OUTPUT
     campaign gather OUTPUT
     campaign report OUTPUT
@@ -96,6 +96,9 @@ def _plan(args: list[str], argv: list[str]) -> int:
     p.add_argument("--ranks", type=int, default=None,
                    help="also estimate the wall time on this many ranks")
     p.add_argument("--tasks", action="store_true", help="list every realization with its seed")
+    p.add_argument("--rate", type=float, default=None, metavar="GRAIN_STEPS_PER_S",
+                   help="kernel speed of one core to estimate with (default: the kernel's; "
+                        "`campaign bench` measures it)")
     try:
         ns = p.parse_args(args)
     except SystemExit as exc:
@@ -105,7 +108,7 @@ def _plan(args: list[str], argv: list[str]) -> int:
         return code
     from campaign.plan import print_plan
 
-    print_plan(grid, ranks=ns.ranks, tasks=ns.tasks)
+    print_plan(grid, ranks=ns.ranks, tasks=ns.tasks, rate=ns.rate)
     return 0
 
 

@@ -345,7 +345,6 @@ def _attributes(store: Store, grid: Grid) -> dict[str, Any]:
         "grid_file": grid.text,
         "grid_sha256": grid.sha256,
         "root_seed": np.int64(grid.settings.seed),
-        "realizations_per_point": grid.settings.realizations,
         "started": info.get("started", ""),
         "finished": last.get("finished", ""),
         "gathered": utc_now(),

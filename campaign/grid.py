@@ -5,7 +5,8 @@ A grid file has three parts (SI units, angles in degrees)::
     [campaign]                  # how to run: name, output directory, realizations, root seed
     [scene]                     # scene parameters common to every point (kernel.Scene names)
     [grid]                      # axes; the grid is their Cartesian product
-    # or several [[grid]] tables: the grid is the union of their products
+    # or several [[grid]] tables: the grid is the union of their products; a [[grid]] table
+    # may set its own `realizations = N` (e.g. single runs of a few large outlets)
 
 Everything is checked here, before any simulation: unknown keys, wrong types, out-of-range
 values (by building every point's :class:`kernel.scene.Scene`), empty axes and duplicate points.
@@ -95,6 +96,7 @@ class Point:
     scene: tuple[tuple[str, Any], ...]
     axes: tuple[str, ...]
     source: str
+    realizations: int
 
     @property
     def params_dict(self) -> dict[str, Any]:
@@ -160,7 +162,7 @@ class Grid:
         """Every realization of every point, in grid order (point, then realization)."""
         out = []
         for point in self.points:
-            for r in range(self.settings.realizations):
+            for r in range(point.realizations):
                 seed = realization_seed(self.settings.seed, point.params_dict, r)
                 identity = _canonical({"scene": point.scene_dict, "realization": r,
                                        "seed": seed})
@@ -323,6 +325,13 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
     for t_index, axes in enumerate(tables):
         label = f"[[grid]] #{t_index + 1}" if array else "[grid]"
         index = t_index if array else None
+        axes = dict(axes)
+        realizations = axes.pop("realizations", settings.realizations)
+        if isinstance(realizations, bool) or not isinstance(realizations, int) \
+                or realizations < 1:
+            raise error(f"{label} realizations: must be a whole number >= 1 (this table's "
+                        f"realizations per point), got {realizations!r}", "grid",
+                        "realizations", index)
         for key, values in axes.items():
             if key not in Scene.parameter_names():
                 raise error(f"{label} {key}: unknown scene parameter"
@@ -363,7 +372,8 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
                                 path=where)
             seen[fingerprint] = f"{shown} in {label}"
             points.append(Point(len(points), tuple(sorted(explicit.items())),
-                                tuple(sorted(full.items())), tuple(names), label))
+                                tuple(sorted(full.items())), tuple(names), label,
+                                realizations))
     return Grid(path, text, settings, tuple(sorted(base.items())), tuple(points),
                 tuple(axes_order))
 

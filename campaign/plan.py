@@ -14,12 +14,24 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
     line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
     out = [line, "  ".join("-" * w for w in widths)]
-    out += ["  ".join(str(c).rjust(w) if i else str(c).ljust(w)
-                      for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    out += ["  ".join(str(c).rjust(w) if _numeric(c) else str(c).ljust(w)
+                      for c, w in zip(r, widths)) for r in rows]
     return "\n".join(out)
 
 
-def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False) -> None:
+def _numeric(text) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False,
+               rate: float | None = None) -> None:
+    """Print the grid points, their estimated cost and the total in core-hours. ``rate``
+    (grain-steps per second of one core, e.g. from ``campaign bench --json``) overrides the
+    kernel's built-in rate."""
     from campaign.run import point_costs
 
     try:
@@ -27,24 +39,28 @@ def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False) -> Non
     except ImportError:
         estimate_cost = None
     s = grid.settings
-    costs = point_costs(grid)
-    print(f"campaign {s.name}: {len(grid.points)} grid points x {s.realizations} realizations "
-          f"= {len(grid.points) * s.realizations} tasks; root seed {s.seed}; output {s.output}")
+    costs = point_costs(grid, rate)
+    n_tasks = sum(p.realizations for p in grid.points)
+    print(f"campaign {s.name}: {len(grid.points)} grid points, {n_tasks} tasks (realizations); "
+          f"root seed {s.seed}; output {s.output}")
     if grid.scene:
         print("scene: " + ", ".join(f"{k} = {v}" for k, v in grid.scene))
     rows = []
     for point in grid.points:
-        est = (estimate_cost(Scene.from_dict(point.scene_dict)) if estimate_cost else {})
-        rows.append([str(point.index), point.label(), point.source, str(s.realizations),
+        est = (estimate_cost(Scene.from_dict(point.scene_dict), **({"grain_steps_per_second":
+               rate} if rate else {})) if estimate_cost else {})
+        rows.append([str(point.index), point.label(), point.source, str(point.realizations),
                      f"{est.get('simulated_time', float('nan')):.3g}",
                      f"{est.get('grain_steps', float('nan')):.3g}",
                      f"{costs[point.index]:.3g}",
-                     f"{costs[point.index] * s.realizations / 3600:.3g}"])
+                     f"{costs[point.index] * point.realizations / 3600:.3g}"])
     print(_table(rows, ["point", "parameters", "from", "real.", "sim. s/real.",
                         "grain-steps/real.", "core-s/real.", "core-h"]))
-    total = sum(costs.values()) * s.realizations
+    total = sum(costs[p.index] * p.realizations for p in grid.points)
+    source = (f"at {rate:.3g} grain-steps/s" if rate else "at the kernel's measured rate")
     print(f"estimated cost: {total / 3600:.3g} core-hours ({total:.3g} core-seconds), from "
-          "kernel.estimate_cost (measured kernel rate; rough: jams and settling vary)")
+          f"kernel.estimate_cost {source} (rough: jams and settling vary; `campaign bench` "
+          "measures this machine's rate, pass it with --rate)")
     if ranks:
         longest = max(costs.values(), default=0.0)
         wall = max(total / ranks, longest)

@@ -117,7 +117,7 @@ def _manage(grid, store, history, queue, options, comm, stop, cache) -> int:
     progress = Progress(settings.name, len(history.order), remaining_cost,
                         interval=settings.progress_interval)
     print(f"campaign {settings.name}: {len(history.order)} realizations "
-          f"({len(grid.points)} points x {settings.realizations}), {counts[DONE]} done, "
+          f"({len(grid.points)} points), {counts[DONE]} done, "
           f"{counts[FAILED]} failed, {len(queue)} to run on {comm.size} rank"
           f"{'s' if comm.size > 1 else ''}; output {store.root}")
     sys.stdout.flush()
@@ -249,8 +249,9 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
     return history, queue, notes
 
 
-def point_costs(grid: Grid) -> dict[int, float]:
-    """Estimated core-seconds of one realization of each point (0 when unknown)."""
+def point_costs(grid: Grid, rate: float | None = None) -> dict[int, float]:
+    """Estimated core-seconds of one realization of each point (0 when unknown); ``rate``
+    overrides the kernel's grain-steps per second."""
     try:
         from kernel import Scene, estimate_cost
     except ImportError:
@@ -258,8 +259,9 @@ def point_costs(grid: Grid) -> dict[int, float]:
     out = {}
     for point in grid.points:
         try:
-            out[point.index] = float(estimate_cost(Scene.from_dict(point.scene_dict))
-                                     ["core_seconds"])
+            kwargs = {"grain_steps_per_second": rate} if rate else {}
+            out[point.index] = float(estimate_cost(Scene.from_dict(point.scene_dict),
+                                                   **kwargs)["core_seconds"])
         except Exception:
             out[point.index] = 0.0
     return out
