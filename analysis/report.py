@@ -448,6 +448,7 @@ def _plan_frame(plan):
     for s in plan["statistic"].values:
         frame[f"{s} rel. error"] = plan["relative_error"].sel(statistic=s).values
         frame[f"{s} realizations needed"] = plan["realizations_needed"].sel(statistic=s).values
+        frame[f"{s} more core-hours"] = plan["more_core_hours"].sel(statistic=s).values
     return frame
 
 

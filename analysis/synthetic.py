@@ -347,7 +347,8 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     task_coords = {}
     for name, values in coords.items():
         units, long_name = _COORD_ATTRS.get(name, ("1", name))
-        dtype = np.int64 if name in ("realization", "seed", "point") else float
+        dtype = (np.int64 if name in ("realization", "seed", "point")
+                 else object if any(isinstance(v, str) for v in values) else float)
         task_coords[name] = ("task", np.array(values, dtype=dtype),
                              {"units": units, "long_name": long_name})
 
