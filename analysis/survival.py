@@ -276,6 +276,38 @@ def weibull_test(iv: Intervals):
     return float(shape), float(scale), float(lr), float(stats.chi2.sf(lr, 1))
 
 
+def dispersion_test(counts, exposures):
+    """Are jam counts over-dispersed between realizations? Pearson χ² test.
+
+    Under a common rate, realization k's count n_k is Poisson with mean n·T_k/T, and
+    X² = Σ (n_k − e_k)²/e_k is ≈ χ²(R − 1). A small p-value means realizations differ in
+    their jam rate (e.g. through their packings), so the pooled Poisson interval for τ is too
+    narrow.
+
+    Parameters
+    ----------
+    counts : array_like [R]
+        Jams of each realization.
+    exposures : array_like [R]
+        Flowing time of each realization, s.
+
+    Returns
+    -------
+    (dispersion, pvalue) : tuple of float
+        X²/(R − 1) and the p-value; NaN with fewer than two realizations or no jams.
+    """
+    counts = np.asarray(counts, float)
+    exposures = np.asarray(exposures, float)
+    keep = exposures > 0
+    counts, exposures = counts[keep], exposures[keep]
+    if counts.size < 2 or counts.sum() == 0:
+        return np.nan, np.nan
+    expected = counts.sum() * exposures / exposures.sum()
+    x2 = float(((counts - expected) ** 2 / expected).sum())
+    dof = counts.size - 1
+    return x2 / dof, float(stats.chi2.sf(x2, dof))
+
+
 def log_survival_r2(ds: xr.Dataset, point: int):
     """R² and slope-derived mean of a straight-line fit to log S_KM(t) against t.
 
@@ -318,14 +350,16 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         (ML, censored) with ``mean_survival_low``/``_high``, ``jams_per_realization``,
         ``gof_statistic``, ``gof_pvalue``, ``weibull_shape``, ``weibull_scale``,
         ``weibull_lr``, ``weibull_pvalue``, ``r2_log_survival``, ``mean_survival_r2`` (from the
-        line's slope) and ``verdict`` (text).
+        line's slope), ``dispersion`` and ``dispersion_pvalue`` (:func:`dispersion_test`) and
+        ``verdict`` (text).
     """
     pts = data.points(ds)
     rng = np.random.default_rng(seed)
     names = ["n_jams", "exposure_time", "mean_survival_algebraic", "mean_survival_algebraic_se",
              "mean_survival", "mean_survival_low", "mean_survival_high", "jams_per_realization",
              "gof_statistic", "gof_pvalue", "weibull_shape", "weibull_scale", "weibull_lr",
-             "weibull_pvalue", "r2_log_survival", "mean_survival_r2"]
+             "weibull_pvalue", "r2_log_survival", "mean_survival_r2", "dispersion",
+             "dispersion_pvalue"]
     out = {name: np.full(pts.sizes["point"], np.nan) for name in names}
     verdicts = []
     for i, point in enumerate(pts["point"].values):
@@ -351,8 +385,16 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
             (out["weibull_shape"][i], out["weibull_scale"][i], out["weibull_lr"][i],
              out["weibull_pvalue"][i]) = weibull_test(iv)
             out["r2_log_survival"][i], out["mean_survival_r2"][i] = log_survival_r2(ds, point)
-        verdicts.append(_verdict(n, out["gof_pvalue"][i], out["weibull_pvalue"][i],
-                                 out["weibull_shape"][i], min_jams, 1 - confidence))
+        tasks = data.tasks_of_point(ds, point)
+        out["dispersion"][i], out["dispersion_pvalue"][i] = dispersion_test(
+            ds["n_jams"].values[tasks], iv.flow_duration)
+        verdict = _verdict(n, out["gof_pvalue"][i], out["weibull_pvalue"][i],
+                           out["weibull_shape"][i], min_jams, 1 - confidence)
+        if n >= min_jams and out["dispersion_pvalue"][i] < 1 - confidence:
+            verdict += (f"; jam counts vary between realizations more than a common rate "
+                        f"allows (p = {out['dispersion_pvalue'][i]:.2g}): the interval on τ is "
+                        "too narrow")
+        verdicts.append(verdict)
     attrs = {
         "mean_survival_algebraic": ("s", "algebraic mean of observed survival times"),
         "mean_survival_algebraic_se": ("s", "standard error of the algebraic mean"),
@@ -370,6 +412,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         "weibull_pvalue": ("1", "chi2(1) p-value of Weibull vs exponential"),
         "r2_log_survival": ("1", "R^2 of a line through log S_KM(t)"),
         "mean_survival_r2": ("s", "-1/slope of that line"),
+        "dispersion": ("1", "Pearson X2/(R-1) of jam counts between realizations"),
+        "dispersion_pvalue": ("1", "chi2(R-1) p-value of a common jam rate"),
     }
     result = xr.Dataset(coords=pts.coords)
     result["n_realizations"] = ("point", pts["n_finished"].values,

@@ -156,3 +156,22 @@ def test_uncensored_survival_times_use_scipy_goodness_of_fit():
         y = rng.weibull(0.5, 60)
         reject += survival.goodness_of_fit(Intervals(y, np.zeros(0), y.copy()), 99, rng)[1] < 0.05
     assert accept >= 8 and reject >= 9
+
+
+def test_dispersion_test_size_and_power():
+    # Size: 300 draws of 4 realizations sharing one rate; Pearson χ² rejections ~ 5 %.
+    from analysis import data
+
+    n_draws, rejects = 300, 0
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=(0.036,), wall_angles=(60.0,),
+                                     n_realizations=4, seed=seed)
+        iv = survival.intervals(ds, 0)
+        tasks = data.tasks_of_point(ds, 0)
+        rejects += survival.dispersion_test(ds["n_jams"].values[tasks], iv.flow_duration)[1] < 0.05
+    low, high = _band(0.05, n_draws)
+    assert max(low, 0.0) <= rejects / n_draws <= high
+    # Power: one realization jams far more often than the others.
+    dispersion, p = survival.dispersion_test([1, 2, 25, 1], [5.0, 5.0, 5.0, 5.0])
+    assert dispersion > 5 and p < 1e-6
+    assert np.isnan(survival.dispersion_test([3], [5.0])[1])
