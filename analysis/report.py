@@ -118,7 +118,9 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
         "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
         "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_pvalue",
-        "r2_log_survival", "verdict"]), "Survival statistics per grid point (times in s)")
+        "r2_log_survival", "dispersion_pvalue", "verdict"]),
+        "Survival statistics per grid point (times in s; dispersion_pvalue: common jam rate "
+        "across realizations)")
     for across in _across_axes(pts):
         for name, err, caption in (
                 ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),
