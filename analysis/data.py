@@ -179,7 +179,7 @@ def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarra
 
 
 def describe_point(pts: xr.Dataset, i: int) -> str:
-    """Human-readable label of one grid point, e.g. ``"D = 3.0 cm, θ = 60°, restitution = 0.5"``."""
+    """Human-readable label of one grid point, e.g. ``"D = 3 cm, θ = 60°, restitution = 0.5"``."""
     parts = []
     for name in pts.coords:
         if name == "point" or pts[name].dims != ("point",):

@@ -71,10 +71,12 @@ def per_point(ds: xr.Dataset, confidence: float = 0.95) -> xr.Dataset:
     out = xr.Dataset(coords=pts.coords)
     out["n_realizations"] = ("point", pts["n_finished"].values, {"units": "1"})
     out["n_jams"] = ("point", n_jams, {"units": "1", "long_name": "jams"})
-    out["grains_discharged"] = ("point", exposure, {"units": "1", "long_name": "grains discharged"})
-    out["jam_probability"] = ("point", rate, {"units": "1", "long_name": "jams per grain discharged"})
-    out["jam_probability_low"] = ("point", low, {"units": "1", "long_name": "lower bound (Garwood)"})
-    out["jam_probability_high"] = ("point", high, {"units": "1", "long_name": "upper bound (Garwood)"})
+    for name, values, long_name in (
+            ("grains_discharged", exposure, "grains discharged"),
+            ("jam_probability", rate, "jams per grain discharged"),
+            ("jam_probability_low", low, "lower bound (Garwood)"),
+            ("jam_probability_high", high, "upper bound (Garwood)")):
+        out[name] = ("point", values, {"units": "1", "long_name": long_name})
     out["jams_per_hopper"] = ("point", rate * hopper,
                               {"units": "1", "long_name": "expected jams per hopper-full N0 p"})
     out.attrs["confidence"] = confidence
@@ -189,7 +191,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
     out["critical_width_diameters"] = (("curve", "law"), res["critical_width"] / diameter,
                                        {"units": "1", "long_name": "D*/d"})
     out["n_jams"] = ("curve", curve_jams, {"units": "1"})
-    out["hopper_grains"] = ("curve", hopper, {"units": "1", "long_name": "grains per realization N0"})
+    out["hopper_grains"] = ("curve", hopper,
+                            {"units": "1", "long_name": "grains per realization N0"})
     out["preferred_law"] = ("curve", np.array(preferred, dtype=object))
     out["verdict"] = ("curve", np.array(verdicts, dtype=object))
     out["curve_points"] = (("curve", "member"), _pad(groups),

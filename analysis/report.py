@@ -157,7 +157,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         rate_texts.append(_rate_text(rate, axis, confidence))
         page.table(report_dir, f"jam_rate_{axis}", tables.flat(rate, [
             "constant_rate", "pvalue_any", "trend", "trend_se", "pvalue_trend", "verdict"]),
-            f"Constant-rate tests against {'elapsed time' if axis == 'time' else 'grains remaining'}"
+            "Constant-rate tests against "
+            f"{'elapsed time' if axis == 'time' else 'grains remaining'}"
             f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
         page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
                     "Jams per second of flow in bins of equal flowing time.")
@@ -314,7 +315,9 @@ def _survival_text(surv, confidence) -> str:
     biased = [i for i in range(n) if np.isfinite(ratio[i])
               and surv["mean_survival_algebraic"].values[i] < surv["mean_survival_low"].values[i]]
     if biased:
-        text.append(f"At {len(biased)} point{'s' if len(biased) > 1 else ''} the algebraic mean (the seed paper's) lies below "
+        plural = "s" if len(biased) > 1 else ""
+        text.append(f"At {len(biased)} point{plural} the algebraic mean (the seed paper's) "
+                    "lies below "
                     "the interval of the censored estimate: dropping each realization's final "
                     "uncensored interval biases it low.")
     tests = np.isfinite(surv["gof_pvalue"].values).sum()
@@ -376,7 +379,8 @@ def _jamprob_text(points, fit) -> str:
     zero &= points["grains_discharged"].values > 0
     if zero.any():
         many = zero.sum() > 1
-        text.append(f"{int(zero.sum())} point{'s' if many else ''} had no jam; that bounds the jam probability "
+        text.append(f"{int(zero.sum())} point{'s' if many else ''} had no jam; that bounds "
+                    "the jam probability "
                     "from above but does not show a critical width D_c beyond which no jam "
                     "occurs: a law that keeps falling predicts the same zero counts.")
     return " ".join(text)
@@ -422,7 +426,8 @@ def _jamprob_frame(fit):
                    if n not in ("curve", "law") and fit[n].dims == ("curve",)}
             row.update({"law": str(law), "jams": float(fit["n_jams"].values[c]),
                         "α": float(f["intercept"]), "α s.e.": float(f["intercept_se"]),
-                        "a or b": float(f["coefficient"]), "a or b s.e.": float(f["coefficient_se"]),
+                        "a or b": float(f["coefficient"]),
+                        "a or b s.e.": float(f["coefficient_se"]),
                         "ΔAIC": float(f["delta_aic"]), "LR p vs quadratic": float(f["lr_pvalue"]),
                         "dispersion": float(f["dispersion"]),
                         "D* (cm)": 100 * float(f["critical_width"]),

@@ -72,7 +72,8 @@ def test_fit_recovers_tau_and_accepts_exponential():
     result = survival.fit(ds, n_resamples=199)
     for i in range(2):
         truth = _truth_tau(ds, i)
-        assert float(result["mean_survival_low"][i]) <= truth <= float(result["mean_survival_high"][i])
+        low, high = result["mean_survival_low"][i], result["mean_survival_high"][i]
+        assert float(low) <= truth <= float(high)
     assert result["n_jams"].values[0] >= 50
     assert str(result["verdict"].values[0]).startswith("consistent with exponential")
     assert 0.5 < float(result["weibull_shape"][0]) < 1.5
@@ -141,8 +142,7 @@ def test_kaplan_meier_matches_empirical_survival_without_censoring():
     km = survival.kaplan_meier(ds, 0)
     times = np.sort(ds["survival_time"].values)
     empirical = 1 - np.arange(1, times.size + 1) / times.size
-    np.testing.assert_allclose(km["survival"].values, empirical[np.unique(times, return_index=True)[1]],
-                               atol=1e-12)
+    np.testing.assert_allclose(km["survival"].values, empirical, atol=1e-12)
     assert np.all(km["survival_low"].values[:-1] <= km["survival"].values[:-1] + 1e-12)
 
 
