@@ -109,10 +109,24 @@ def tasks_of_point(ds: xr.Dataset, point: int, finished_only: bool = True) -> np
 
 
 def jams_of_tasks(ds: xr.Dataset, tasks: np.ndarray) -> np.ndarray:
-    """Indices on ``jam`` of the jams of the given tasks (indices on ``task``)."""
+    """Indices on ``jam`` of the jams of the given tasks (indices on ``task``).
+
+    Uses the contiguous ragged layout (task k's jams are the ``jam_count[k]`` after those of
+    tasks < k), which makes one task's jams a slice; falls back to matching ``jam_task``.
+    """
     if "jam_task" not in ds or ds.sizes.get("jam", 0) == 0:
         return np.zeros(0, dtype=int)
-    return np.flatnonzero(np.isin(ds["jam_task"].values.astype(int), np.asarray(tasks)))
+    tasks = np.atleast_1d(np.asarray(tasks, dtype=int))
+    if "jam_count" in ds:
+        counts = ds["jam_count"].values.astype(int)
+        if counts.sum() == ds.sizes["jam"]:
+            ends = np.cumsum(counts)
+            starts = ends - counts
+            if tasks.size == 1:
+                return np.arange(starts[tasks[0]], ends[tasks[0]])
+            return np.concatenate([np.arange(starts[k], ends[k]) for k in tasks]) \
+                if tasks.size else np.zeros(0, dtype=int)
+    return np.flatnonzero(np.isin(ds["jam_task"].values.astype(int), tasks))
 
 
 def jammed_intervals(ds: xr.Dataset, task: int) -> np.ndarray:

@@ -332,11 +332,9 @@ def convergence(hist: xr.Dataset, target: float) -> Figure:
                     color=colour_of[hist["outlet_width"].values[i]], markersize=3, linewidth=1)
             drawn = True
         if drawn:
-            lims = ax.get_xlim()
             ax.axhline(target, color="grey", linestyle=":")
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_xlim(lims)
         else:
             ax.text(0.5, 0.5, "not yet defined", ha="center", transform=ax.transAxes)
         ax.set_title(titles.get(name, name), fontsize=10)

@@ -173,9 +173,12 @@ def _exposure_samples(ds, tasks, axis):
                 continue
             dt = np.diff(sample_time, append=sample_time[-1] + (sample_time[-1] - sample_time[-2]))
             n_left = ds["grains_remaining"].values[k].astype(float)
-            flowing = (sample_time < end) & (n_left > 0)
-            for a, b in jammed:
-                flowing &= ~((sample_time >= a) & (sample_time < b))
+            # Samples inside [jam, restart) intervals, by a difference array (O(samples)).
+            marks = np.zeros(sample_time.size + 1)
+            np.add.at(marks, np.searchsorted(sample_time, jammed[:, 0], "left"), 1)
+            np.add.at(marks, np.searchsorted(sample_time, jammed[:, 1], "left"), -1)
+            inside = np.cumsum(marks[:-1]) > 0
+            flowing = (sample_time < end) & (n_left > 0) & ~inside
             values.append(n_left[flowing])
             weights.append(dt[flowing])
             jam_values.append(ds["jam_grains_remaining"].values[jams].astype(float))
