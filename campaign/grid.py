@@ -48,8 +48,9 @@ CAMPAIGN_KEYS: dict[str, tuple[type, Any, str]] = {
                                           "a running realization, > 0"),
     "progress_interval": (float, 30.0, "seconds between progress lines when stdout is not a "
                                        "terminal, > 0"),
-    "service_interval": (float, 0.25, "target wall-clock seconds of one kernel chunk, i.e. how "
-                                      "often a rank looks at its messages, > 0"),
+    "service_interval": (float, 0.02, "target wall-clock seconds of one kernel chunk on rank "
+                                      "0, i.e. how long another rank may wait for an answer, "
+                                      "> 0 (other ranks use chunks of at least 0.2 s)"),
 }
 REQUIRED_CAMPAIGN_KEYS = ("realizations", "seed")
 TOP_LEVEL_KEYS = ("campaign", "scene", "grid")
@@ -79,7 +80,7 @@ class CampaignSettings:
     seed: int
     checkpoint_interval: float = 900.0
     progress_interval: float = 30.0
-    service_interval: float = 0.25
+    service_interval: float = 0.02
 
 
 @dataclass(frozen=True)

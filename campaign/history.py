@@ -34,8 +34,11 @@ class TaskRecord:
     params: dict[str, Any]
     status: str = PENDING
     rank: int = -1
+    allocated: float = 0.0
+    """When the manager handed the task out (rank 0's clock)."""
     started: float = 0.0
     finished: float = 0.0
+    """When the running rank started and finished the last attempt (that rank's clock)."""
     attempts: int = 0
     checkpointed: bool = False
     result_status: str = ""
@@ -90,7 +93,7 @@ class History:
     # --- transitions ----------------------------------------------------------------------
     def start(self, task_id: str, rank: int) -> None:
         r = self.records[task_id]
-        r.status, r.rank, r.started, r.finished = RUNNING, rank, time.time(), 0.0
+        r.status, r.rank, r.allocated, r.finished = RUNNING, rank, time.time(), 0.0
         r.attempts += 1
 
     def finish(self, task_id: str, report: "Any") -> None:
@@ -98,7 +101,8 @@ class History:
         r = self.records[task_id]
         r.status = report.outcome if report.outcome in (DONE, FAILED) else PENDING
         r.rank = report.rank
-        r.finished = time.time() if r.status != PENDING else 0.0
+        r.started = report.started
+        r.finished = report.finished if r.status != PENDING else 0.0
         r.checkpointed = report.checkpointed
         r.result_status = report.result_status
         r.error = report.error
@@ -132,7 +136,8 @@ class History:
             record = self.records.get(task_id)
             if record is None:
                 continue
-            for key in ("rank", "started", "finished", "attempts", "compute_time", "io_time",
+            for key in ("rank", "allocated", "started", "finished", "attempts", "compute_time",
+                        "io_time",
                         "service_time", "grain_steps"):
                 if key in row:
                     setattr(record, key, type(getattr(record, key))(row[key]))

@@ -30,6 +30,9 @@ from campaign.tags import Tag
 INTERRUPTED = "interrupted"
 KERNEL_STATUSES = ("empty", "unjammable", "stalled", "jammed", "time_limit")
 MIN_CHUNK, MAX_CHUNK, FIRST_CHUNK = 1e-4, 5.0, 0.01  # simulated seconds
+WORKER_CHUNK_WALL = 0.2
+"""Target wall seconds of a chunk on ranks > 0, which only look for signals and SHUTDOWN
+between chunks (rank 0 uses the shorter ``service_interval``: other ranks wait on it)."""
 
 
 @dataclass(frozen=True)
@@ -202,7 +205,8 @@ def worker_loop(comm, store: Store, settings, stop: StopFlag, packing_cache=None
         if stop:  # a signal arrived before the task started: give it back
             comm.send(TaskReport(task.task_id, comm.rank, INTERRUPTED), 0, Tag.INTERRUPTED)
             return
-        report = run_task(task, store, comm.rank, service_interval=settings.service_interval,
+        report = run_task(task, store, comm.rank,
+                          service_interval=max(settings.service_interval, WORKER_CHUNK_WALL),
                           checkpoint_interval=settings.checkpoint_interval,
                           between_chunks=between_chunks, packing_cache=packing_cache)
         if report.outcome == INTERRUPTED:
