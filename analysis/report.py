@@ -320,10 +320,10 @@ def _survival_text(surv, confidence) -> str:
                     "lies below "
                     "the interval of the censored estimate: dropping each realization's final "
                     "uncensored interval biases it low.")
-    tests = np.isfinite(surv["gof_pvalue"].values).sum()
-    if tests > 1:
-        text.append(f"With {tests} points tested, about {(1 - confidence) * tests:.1f} "
-                    "rejections are expected by chance alone.")
+    if len(judged) > 1:
+        text.append(f"With {len(judged)} points judged, up to about "
+                    f"{(1 - confidence) * len(judged):.1f} would be called not exponential by "
+                    "chance alone even if all were.")
     return " ".join(text)
 
 

@@ -28,7 +28,9 @@ Estimators (all per grid point, pooling the point's finished realizations):
   log-survival plots (a high R² does not by itself show an exponential law).
 
 A point with fewer than ``min_jams`` jams gets the verdict "too few jams to decide": its
-mean has an honest (wide) interval but its distributional tests have no power.
+mean has an honest (wide) interval but its distributional tests have no power. Otherwise the
+verdict is "not exponential" when either test rejects at α/2 (Bonferroni), so that a truly
+exponential point is misjudged at most at the rate α = 1 − confidence.
 
 References
 ----------
@@ -431,10 +433,12 @@ def _verdict(n, gof_p, weibull_p, shape, min_jams, alpha) -> str:
         return "no jams: only a lower bound on the mean survival time"
     if n < min_jams:
         return f"too few jams to decide ({n} < {min_jams})"
+    # Two tests judge one law: each at α/2 (Bonferroni), so that an exponential law is called
+    # "not exponential" at most at the stated rate α.
     rejected = []
-    if gof_p < alpha:
+    if gof_p < alpha / 2:
         rejected.append(f"goodness of fit p = {gof_p:.3g}")
-    if weibull_p < alpha:
+    if weibull_p < alpha / 2:
         trend = "falling" if shape < 1 else "rising"
         rejected.append(f"Weibull c = {shape:.2f}, p = {weibull_p:.3g} (jam hazard {trend} "
                         "with time since the last jam)")
