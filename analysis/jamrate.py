@@ -21,6 +21,8 @@ constant rate (Poisson, exposure as offset):
   exposure-weighted centre — more powerful against a steady drift, and β gives its size
   (``trend`` = relative change of the rate per unit of the axis).
 
+The verdict calls the rate "changing" when either test rejects at α/2 (Bonferroni).
+
 References
 ----------
 D. R. Cox & P. A. W. Lewis, The Statistical Analysis of Series of Events (Methuen 1966), ch. 3.
@@ -207,7 +209,8 @@ def _verdict(n, min_jams, p_any, p_trend, trend, axis, alpha):
     what = "elapsed time" if axis == "time" else "grains remaining"
     if n < min_jams:
         return f"too few jams to decide ({int(n)} < {min_jams})"
-    if (np.isfinite(p_trend) and p_trend < alpha) or (np.isfinite(p_any) and p_any < alpha):
+    # Two tests of one hypothesis: each at α/2 (Bonferroni) keeps the verdict's size at α.
+    if (np.isfinite(p_trend) and p_trend < alpha / 2) or (np.isfinite(p_any) and p_any < alpha / 2):
         direction = ""
         if np.isfinite(trend):
             direction = " (rate rises with " if trend > 0 else " (rate falls with "

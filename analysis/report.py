@@ -332,7 +332,8 @@ def _rate_text(rate, axis, confidence) -> str:
     p = np.fmin(rate["pvalue_trend"].values, rate["pvalue_any"].values)
     judged = np.isfinite(p) & (np.nansum(rate["n_jams"].values, axis=1)
                                >= rate.attrs["min_jams"])
-    rejected = [i for i in range(rate.sizes["point"]) if judged[i] and p[i] < 1 - confidence]
+    rejected = [i for i in range(rate.sizes["point"]) if judged[i]
+                and str(rate["verdict"].values[i]).startswith("rate changes")]
     if not judged.any():
         return f"Against {what}: no point has enough jams to test a constant rate."
     text = (f"Against {what}: {int(judged.sum())} points have enough jams to test a constant "
