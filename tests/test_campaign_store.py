@@ -1,0 +1,267 @@
+"""The store, the dataset, one task in-process (checkpoint, resume, failure), progress, report."""
+
+from __future__ import annotations
+
+import io
+import sys
+import textwrap
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from campaign.dataset import VARIABLES, build_dataset, gather
+from campaign.grid import parse_grid
+from campaign.history import History
+from campaign.progress import Progress
+from campaign.store import Store, atomic_write_text
+from campaign.worker import INTERRUPTED, run_task
+
+GRID = textwrap.dedent("""\
+    [campaign]
+    name = "unit"
+    realizations = 2
+    seed = 9
+    [scene]
+    n_grains = 80
+    hopper_width = 0.07
+    max_time = 3.0
+    [grid]
+    outlet_width = [0.024, 0.027]
+    """)
+
+
+def synthetic_result(n_jams: int, n_samples: int, fields: bool = False) -> dict:
+    """A result shaped like RunResult.to_dict(), with known values."""
+    jam_time = np.arange(1, n_jams + 1, dtype=float)
+    result = {
+        "status": "empty", "jam_time": jam_time, "detection_time": jam_time + 0.05,
+        "survival_time": np.full(n_jams, 0.9), "shakes": np.ones(n_jams, dtype=np.int64),
+        "jam_grains_remaining": np.arange(n_jams, dtype=np.int64) + 10,
+        "final_flow_time": 0.5, "shake_start": jam_time + 0.05,
+        "exit_time": np.r_[np.linspace(0.1, 2.0, 70), np.full(10, np.nan)],
+        "grain_diameter": np.full(80, 0.007), "sample_time": np.arange(n_samples) * 0.01,
+        "grains_remaining": 80 - np.arange(n_samples), "empty_time": 2.0, "end_time": 2.1,
+        "shaking_time": 0.04 * n_jams, "mass_flux": 0.01, "packing_fraction": 0.8,
+        "bulk_density": 2.5, "n_steps": 1000, "grain_steps": 80000, "wall_time": 1.5,
+        "settle_wall_time": 0.5, "grain_steps_per_second": 5e4, "max_overlap_fraction": 0.03,
+        "time_step": 1.6e-5, "hertz_collision_time": 8.9e-4, "fields": None,
+    }
+    if fields:
+        result["fields"] = {"x_edges": np.linspace(-0.03, 0.03, 4),
+                            "y_edges": np.linspace(0.0, 0.04, 3),
+                            "window_count": np.ones((2, 3), dtype=np.int64)}
+        for q in ("speed", "vx", "vy", "pressure"):
+            result["fields"][f"{q}_mean"] = np.full((2, 3), 0.1)
+            result["fields"][f"{q}_std"] = np.full((2, 3), 0.01)
+    return result
+
+
+def test_atomic_write_leaves_only_the_final_file(tmp_path):
+    atomic_write_text(tmp_path / "a.json", "{}")
+    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]
+
+
+def test_task_file_round_trip_and_identity(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    store = Store(tmp_path / "out")
+    store.create()
+    task = grid.tasks()[0]
+    result = synthetic_result(2, 5, fields=True)
+    store.write_task(task, {"outcome": "done", "rank": 1}, result)
+    back = store.read_task(task.task_id)
+    assert back.meta["identity"] == task.identity() and back.meta["rank"] == 1
+    assert back.result["fields"]["speed_mean"].shape == (2, 3)
+    np.testing.assert_array_equal(back.result["exit_time"], result["exit_time"])
+    assert store.task_identity(task.task_id) == (task.identity(), "done")
+    assert not [p for p in store.tasks_dir.iterdir() if "tmp" in p.name]
+
+
+def test_gather_builds_the_documented_dataset(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    output = tmp_path / "out"
+    store = Store(output)
+    store.create()
+    atomic_write_text(store.grid_path, GRID)
+    tasks = grid.tasks()
+    store.write_task(tasks[0], {"outcome": "done", "rank": 0}, synthetic_result(2, 5, True))
+    store.write_task(tasks[1], {"outcome": "done", "rank": 1}, synthetic_result(0, 8, True))
+    store.write_task(tasks[2], {"outcome": "failed", "rank": 1, "error": "KernelError: boom",
+                                "traceback": "Traceback ..."}, None)
+    # tasks[3] pending
+    path = gather(output)
+    assert path == output / "campaign.nc"
+    assert not [p for p in output.iterdir() if "tmp" in p.name]
+    ds = xr.load_dataset(path)
+    assert list(ds["status"].values) == ["empty", "empty", "failed", "pending"]
+    assert list(ds["error"].values) == ["", "", "KernelError: boom", ""]
+    assert list(ds["jam_count"].values) == [2, 0, 0, 0]
+    assert list(ds["jam_task"].values) == [0, 0]
+    assert list(ds["n_jams"].values) == [2, 0, -1, -1]
+    assert list(ds["final_flow_censored"].values) == [1, 1, -1, -1]
+    assert list(ds["grains_exited"].values)[:2] == [70, 70]
+    assert list(ds["rank"].values) == [0, 1, 1, -1]
+    # N(t): common axis up to the longest series; carried forward; -1 when not finished.
+    n_t = ds["grains_remaining"].values
+    assert ds.sizes["sample"] == 8
+    assert list(n_t[0]) == [80, 79, 78, 77, 76, 76, 76, 76]
+    assert (n_t[2] == -1).all() and (n_t[3] == -1).all()
+    assert ds["field_x"].dims == ("fx",) and ds["speed_mean"].shape == (4, 2, 3)
+    assert np.isnan(ds["speed_mean"].values[2]).all()
+    assert list(ds["outlet_width"].values) == [0.024, 0.024, 0.027, 0.027]
+    assert ds["jam_count"].attrs["sample_dimension"] == "jam"
+    for name, variable in ds.variables.items():
+        assert variable.attrs.get("long_name"), name
+        assert "units" in variable.attrs, name
+    # The schema in docs/dataset.md names every variable the code writes.
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "dataset.md").read_text()
+    for name in ds.variables:
+        assert f"`{name}`" in doc, f"{name} is not documented in docs/dataset.md"
+    for name in VARIABLES:
+        assert f"`{name}`" in doc, f"{name} is not documented in docs/dataset.md"
+
+
+def test_a_stale_task_file_does_not_count(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    other = parse_grid(GRID.replace("seed = 9", "seed = 10"), tmp_path / "g.toml")
+    store = Store(tmp_path / "out")
+    store.create()
+    task, foreign = grid.tasks()[0], other.tasks()[0]
+    # A file under this task's name but written for another task (e.g. copied by hand).
+    store.write_task(foreign, {"outcome": "done"}, synthetic_result(0, 3))
+    store.task_path(foreign.task_id).rename(store.task_path(task.task_id))
+    ds = build_dataset(store, grid)
+    assert ds["status"].values[0] == "pending"
+
+
+def _run(task, store, stop_after=None, interval=1e9, calls=None):
+    count = {"n": 0}
+
+    def between_chunks():
+        count["n"] += 1
+        if calls is not None:
+            calls.append(store.checkpoint_path(task.task_id).exists())
+        return stop_after is not None and count["n"] >= stop_after
+
+    return run_task(task, store, 0, service_interval=0.01, checkpoint_interval=interval,
+                    between_chunks=between_chunks, packing_cache=False)
+
+
+def test_interrupted_task_resumes_bit_identically(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    task = grid.tasks()[0]
+    whole = Store(tmp_path / "whole")
+    whole.create()
+    assert _run(task, whole).outcome == "done"
+    parts = Store(tmp_path / "parts")
+    parts.create()
+    report = _run(task, parts, stop_after=5)
+    assert report.outcome == INTERRUPTED and report.checkpointed
+    assert parts.checkpoint_path(task.task_id).exists()
+    assert not parts.task_path(task.task_id).exists()
+    report = _run(task, parts, stop_after=3)  # resumes, interrupted again
+    assert report.outcome == INTERRUPTED
+    assert _run(task, parts).outcome == "done"
+    assert not parts.checkpoint_path(task.task_id).exists()
+    a = whole.read_task(task.task_id).result
+    b = parts.read_task(task.task_id).result
+    for key in ("exit_time", "jam_time", "grains_remaining", "grain_diameter"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    for key in ("status", "n_steps", "end_time", "empty_time", "mass_flux", "grain_steps",
+                "max_overlap_fraction", "packing_fraction"):
+        assert a[key] == b[key] or (a[key] != a[key] and b[key] != b[key]), key
+
+
+def test_periodic_checkpoints_by_wall_clock(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    task = grid.tasks()[1]
+    store = Store(tmp_path / "out")
+    store.create()
+    seen: list[bool] = []
+    report = _run(task, store, interval=0.0, calls=seen)
+    assert report.outcome == "done"
+    assert len(seen) > 2 and all(seen[1:])  # a checkpoint exists after every chunk
+    assert not store.checkpoint_path(task.task_id).exists()  # removed once finished
+
+
+def test_a_realization_that_raises_is_reported_failed(tmp_path):
+    text = GRID.replace("max_time = 3.0", "max_time = 3.0\noverlap_limit = 0.001")
+    grid = parse_grid(text, tmp_path / "g.toml")
+    task = grid.tasks()[0]
+    store = Store(tmp_path / "out")
+    store.create()
+    report = _run(task, store)
+    assert report.outcome == "failed"
+    assert report.error.startswith("KernelError") and "overlap" in report.error
+    assert "Traceback" in report.traceback
+    meta = store.read_task(task.task_id).meta
+    assert meta["outcome"] == "failed" and "overlap" in meta["error"]
+
+
+def test_history_resume_keeps_attempts(tmp_path):
+    grid = parse_grid(GRID, tmp_path / "g.toml")
+    history = History.from_tasks(grid.tasks())
+    first = grid.tasks()[0].task_id
+    history.start(first, 1)
+    history.save(tmp_path / "history.json")
+    rows, _ = History.load_rows(tmp_path / "history.json")
+    again = History.from_tasks(grid.tasks())
+    again.resume(rows)
+    assert again[first].attempts == 1 and again[first].rank == 1
+    assert again.counts()["pending"] == 4
+
+
+def test_progress_line_has_counts_rate_eta_and_speed():
+    out = io.StringIO()
+    progress = Progress("demo", 10, 100.0, interval=0.0, stream=out, tty=False)
+    progress.record(10.0, 5_000_000)
+    progress.tick({"done": 1, "running": 2, "failed": 0, "pending": 7}, force=True)
+    line = out.getvalue()
+    for words in ("1/10 done", "2 running", "0 failed", "7 pending", "realizations/h", "ETA",
+                  "grain-steps/s"):
+        assert words in line, line
+    assert line.endswith("\n") and "\r" not in line
+    tty = io.StringIO()
+    live = Progress("demo", 10, 100.0, stream=tty, tty=True)
+    live.tick({"done": 0, "running": 1, "failed": 0, "pending": 9}, force=True)
+    assert tty.getvalue().startswith("\r")
+
+
+def test_a_failing_report_does_not_lose_the_dataset(tmp_path, monkeypatch, capsys):
+    from campaign.run import write_report
+
+    (tmp_path / "campaign.nc").write_bytes(b"dataset")
+    broken = types.ModuleType("analysis.report")
+
+    def write(output):
+        raise ValueError("no fits today")
+
+    broken.write_report = write
+    monkeypatch.setitem(sys.modules, "analysis.report", broken)
+    assert write_report(tmp_path) is None
+    err = capsys.readouterr().err
+    assert "the report failed" in err and "no fits today" in err and "intact" in err
+    assert (tmp_path / "campaign.nc").read_bytes() == b"dataset"
+
+
+def test_serial_without_a_launcher(monkeypatch):
+    from campaign import comm
+
+    for name in comm.LAUNCHER_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.delenv("HOPPERFLOW_MPI", raising=False)
+    world = comm.world()
+    assert world.size == 1 and world.rank == 0 and not world.is_mpi
+
+
+def test_importing_campaign_compiles_nothing():
+    import subprocess
+
+    code = ("import sys, campaign, campaign.cli, campaign.run, campaign.manager, "
+            "campaign.dataset; print(any(m.startswith(('numba', 'kernel', 'mpi4py')) "
+            "for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
