@@ -126,6 +126,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
                 ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),
                 ("mean_survival_algebraic", "mean_survival_algebraic_se",
                  "algebraic mean survival time (s), as in the seed paper"),
+                ("n_jams", None, "number of jams (all finished realizations)"),
                 ("jams_per_realization", None, "jams per realization")):
             for label, frame in tables.pivot(surv, name, across, err).items():
                 page.table(report_dir, f"{name}_by_{across}{_suffix(label)}", frame,
