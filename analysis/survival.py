@@ -94,9 +94,16 @@ def intervals(ds: xr.Dataset, point: int) -> Intervals:
     observed = ds["survival_time"].values[jams].astype(float) if jams.size else np.zeros(0)
     final = ds["final_flow_time"].values[tasks].astype(float)
     final = np.where(np.isfinite(final), final, 0.0)
+    # docs/dataset.md: the final interval is censored when final_flow_censored is 1 (older
+    # datasets without that flag: when it is > 0, which is what the flag records).
+    if "final_flow_censored" in ds:
+        censored = ds["final_flow_censored"].values[tasks].astype(int) == 1
+    else:
+        censored = final > 0
     jam_task = ds["jam_task"].values[jams].astype(int) if jams.size else np.zeros(0, int)
     duration = np.array([observed[jam_task == k].sum() for k in tasks]) + final
-    return Intervals(observed=observed, censored=final[final > 0], flow_duration=duration)
+    return Intervals(observed=observed, censored=final[censored & (final > 0)],
+                     flow_duration=duration)
 
 
 def exponential_mean(n_jams: int, exposure: float, confidence: float = 0.95):

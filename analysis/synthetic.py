@@ -36,6 +36,9 @@ from .data import GRAVITY
 
 _FIELD_QUANTITIES = {"speed": "m s-1", "vx": "m s-1", "vy": "m s-1", "pressure": "1"}
 
+TIME_STEP = 1.6e-5
+"""Δt of the synthetic runs (τ_c/δ of the default scene), s."""
+
 DEFAULT_SCENE = {
     "hopper_width": 0.43,
     "small_diameter": 0.00602,
@@ -163,7 +166,8 @@ def make_campaign(
         "status", "error", "n_grains", "empty_time", "end_time", "shaking_time", "n_jams",
         "final_flow_time", "mass_flux", "bulk_density", "packing_fraction", "mean_diameter",
         "grain_mass", "wall_time", "settle_wall_time", "grain_steps_per_second",
-        "max_overlap_fraction", "n_steps", "rank", "grains_exited")}
+        "max_overlap_fraction", "n_steps", "rank", "grains_exited", "task_id",
+        "final_flow_censored", "grain_steps", "time_step", "hertz_collision_time")}
     coords = {name: [] for name in axes}
     coords.update(realization=[], seed=[], point=[])
     jam_rows, shake_rows, trajectories = [], [], []
@@ -192,6 +196,7 @@ def make_campaign(
             phi = packing_fraction * (1 + 0.005 * rng.standard_normal())
             rho_b = scene["density"] * scene["thickness"] * phi
             total_mass = n_large * mass_l + (n_grains - n_large) * mass_s
+            per_task["task_id"].append(f"p{p:04d}-r{r:04d}-{coords['seed'][-1] % 16**8:08x}")
             if status != "empty":
                 _append_unfinished(per_task, status, n_grains, r)
                 trajectories.append(None)
@@ -224,7 +229,7 @@ def make_campaign(
                     shake_rows.append((t, jam_time[j] + check_time + s * scene["shake_period"]))
             exited = n_grains if ended == "empty" else int(min(n_grains, rate * flowing_total))
             trajectories.append((jam_time, durations, rate, end_time))
-            n_steps = int(end_time / 1.6e-5)
+            n_steps = int(end_time / TIME_STEP)
             speed = 2.0e6 * (1 + 0.05 * rng.standard_normal())
             row = {
                 "status": ended, "error": "", "n_grains": n_grains,
@@ -237,6 +242,9 @@ def make_campaign(
                 "settle_wall_time": float(rng.choice([0.0, 30.0])),
                 "grain_steps_per_second": speed, "max_overlap_fraction": 0.02,
                 "n_steps": n_steps, "rank": 1 + r % 2, "grains_exited": exited,
+                "final_flow_censored": int(final_flow > 0),
+                "grain_steps": int(n_steps * 0.6 * n_grains), "time_step": TIME_STEP,
+                "hertz_collision_time": 8.0e-4,
             }
             for key, value in row.items():
                 per_task[key].append(value)
@@ -287,11 +295,13 @@ def _append_unfinished(per_task, status, n_grains, r):
         "error": "KernelError: overlap exceeded overlap_limit (synthetic failure)"
         if status == "failed" else "",
         "n_grains": n_grains, "empty_time": nan, "end_time": nan, "shaking_time": nan,
-        "n_jams": 0, "final_flow_time": nan, "mass_flux": nan, "bulk_density": nan,
+        "n_jams": -1, "final_flow_time": nan, "mass_flux": nan, "bulk_density": nan,
         "packing_fraction": nan, "mean_diameter": nan, "grain_mass": nan,
         "wall_time": 12.0 if status == "failed" else nan, "settle_wall_time": nan,
-        "grain_steps_per_second": nan, "max_overlap_fraction": nan, "n_steps": 0,
-        "rank": 1 + r % 2 if status == "failed" else -1, "grains_exited": 0,
+        "grain_steps_per_second": nan, "max_overlap_fraction": nan, "n_steps": -1,
+        "rank": 1 + r % 2 if status == "failed" else -1, "grains_exited": -1,
+        "final_flow_censored": -1, "grain_steps": -1, "time_step": nan,
+        "hertz_collision_time": nan,
     }
     for key, value in row.items():
         per_task[key].append(value)
@@ -318,6 +328,11 @@ _TASK_ATTRS = {
     "n_steps": ("1", "time steps of the discharge"),
     "rank": ("1", "MPI rank that ran the task"),
     "grains_exited": ("1", "grains that left the hopper"),
+    "task_id": ("", "stable identifier of the task"),
+    "final_flow_censored": ("1", "1 if final_flow_time is a censored survival interval"),
+    "grain_steps": ("1", "sum over the discharge of grains times time steps"),
+    "time_step": ("s", "integration time step"),
+    "hertz_collision_time": ("s", "Hertzian collision time of two large grains"),
 }
 _COORD_ATTRS = {
     "outlet_width": ("m", "outlet width D"),
@@ -326,7 +341,8 @@ _COORD_ATTRS = {
     "seed": ("1", "realization seed"),
     "point": ("1", "grid point index"),
 }
-_INT_VARS = ("n_grains", "n_jams", "n_steps", "rank", "grains_exited")
+_INT_VARS = ("n_grains", "n_jams", "n_steps", "rank", "grains_exited", "final_flow_censored",
+             "grain_steps")
 
 
 def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene, n_grains,
@@ -334,7 +350,7 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     data = {}
     for name, values in per_task.items():
         units, long_name = _TASK_ATTRS[name]
-        if name in ("status", "error"):
+        if name in ("status", "error", "task_id"):
             array = np.array(values, dtype=object)
         elif name in _INT_VARS:
             array = np.array(values, dtype=np.int64)
@@ -380,7 +396,7 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     ends = [tr[3] for tr in trajectories if tr is not None]
     t_max = max(ends) if ends else 0.0
     sample_time = np.arange(0.0, t_max + scene["sample_interval"], scene["sample_interval"])
-    remaining = np.full((n_tasks, sample_time.size), -1, dtype=np.int64)
+    remaining = np.full((n_tasks, sample_time.size), -1, dtype=np.int32)
     for k, tr in enumerate(trajectories):
         if tr is None:
             continue
@@ -396,6 +412,8 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     data["grains_remaining"] = (("task", "sample"), remaining,
                                 {"units": "1", "long_name": "grains in the hopper N(t)"})
 
+    task_coords["task"] = ("task", np.arange(n_tasks, dtype=np.int64),
+                           {"units": "1", "long_name": "task index"})
     ds = xr.Dataset(data, coords=task_coords)
     if fields:
         ds = _add_fields(ds, scene, n_grains, field_cells, d_l)
