@@ -117,7 +117,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
     page.table(report_dir, "survival", tables.flat(surv, [
         "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
         "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
-        "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_pvalue",
+        "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_shape_low",
+        "weibull_shape_high", "weibull_pvalue",
         "r2_log_survival", "dispersion_pvalue", "verdict"]),
         "Survival statistics per grid point (times in s; dispersion_pvalue: common jam rate "
         "across realizations)")

@@ -285,6 +285,54 @@ def weibull_test(iv: Intervals):
     return float(shape), float(scale), float(lr), float(stats.chi2.sf(lr, 1))
 
 
+def weibull_shape_interval(iv: Intervals, confidence: float = 0.95):
+    """Profile-likelihood interval for the Weibull shape c, with censoring.
+
+    For a given c the scale maximizes the likelihood in closed form, λ^c = Σ t^c / n (sum over
+    all intervals, observed and censored), which leaves the profile
+    ℓ_p(c) = n ln c − n ln(Σ t^c / n) + (c − 1) Σ_obs ln t − n. The interval is
+    {c : 2[ℓ_p(ĉ) − ℓ_p(c)] ≤ χ²₁(confidence)} (Wilks).
+
+    Returns
+    -------
+    (low, high) : tuple of float
+        NaN with fewer than two observed intervals.
+    """
+    from scipy import optimize
+
+    n = iv.observed.size
+    if n < 2:
+        return np.nan, np.nan
+    times = np.concatenate([iv.observed, iv.censored])
+    log_obs = np.log(iv.observed).sum()
+    # Work with s = t/max(t) so that s^c neither overflows nor underflows; in these units
+    # ℓ_p changes only by the constant −n ln(max t), which cancels in the likelihood ratio.
+    unit = times.max()
+    scaled = times / unit
+    log_obs_scaled = log_obs - n * np.log(unit)
+
+    def profile(c):
+        return n * np.log(c) - n * np.log(np.sum(scaled**c) / n) + (c - 1) * log_obs_scaled - n
+
+    best = optimize.minimize_scalar(lambda lc: -profile(np.exp(lc)), bounds=(-5, 3),
+                                    method="bounded")
+    c_hat, top = float(np.exp(best.x)), -float(best.fun)
+    drop = stats.chi2.ppf(confidence, 1) / 2
+
+    def below(lc):
+        return top - profile(np.exp(lc)) - drop
+
+    lc_hat = np.log(c_hat)
+    try:
+        low = np.exp(optimize.brentq(below, lc_hat - 6, lc_hat)) if below(lc_hat - 6) > 0 \
+            else np.nan
+        high = np.exp(optimize.brentq(below, lc_hat, lc_hat + 6)) if below(lc_hat + 6) > 0 \
+            else np.nan
+    except ValueError:
+        return np.nan, np.nan
+    return float(low), float(high)
+
+
 def dispersion_test(counts, exposures):
     """Are jam counts over-dispersed between realizations? Pearson χ² test.
 
@@ -358,7 +406,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         ``exposure_time``, ``mean_survival_algebraic`` (+ ``_se``), ``mean_survival``
         (ML, censored) with ``mean_survival_low``/``_high``, ``jams_per_realization``,
         ``gof_statistic``, ``gof_pvalue``, ``weibull_shape``, ``weibull_scale``,
-        ``weibull_lr``, ``weibull_pvalue``, ``r2_log_survival``, ``mean_survival_r2`` (from the
+        ``weibull_lr``, ``weibull_pvalue``, ``weibull_shape_low``/``_high`` (profile
+        likelihood), ``r2_log_survival``, ``mean_survival_r2`` (from the
         line's slope), ``dispersion`` and ``dispersion_pvalue`` (:func:`dispersion_test`) and
         ``verdict`` (text).
     """
@@ -367,8 +416,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
     names = ["n_jams", "exposure_time", "mean_survival_algebraic", "mean_survival_algebraic_se",
              "mean_survival", "mean_survival_low", "mean_survival_high", "jams_per_realization",
              "gof_statistic", "gof_pvalue", "weibull_shape", "weibull_scale", "weibull_lr",
-             "weibull_pvalue", "r2_log_survival", "mean_survival_r2", "dispersion",
-             "dispersion_pvalue"]
+             "weibull_pvalue", "weibull_shape_low", "weibull_shape_high", "r2_log_survival",
+             "mean_survival_r2", "dispersion", "dispersion_pvalue"]
     out = {name: np.full(pts.sizes["point"], np.nan) for name in names}
     verdicts = []
     for i, point in enumerate(pts["point"].values):
@@ -393,6 +442,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
                 iv, n_resamples, rng)
             (out["weibull_shape"][i], out["weibull_scale"][i], out["weibull_lr"][i],
              out["weibull_pvalue"][i]) = weibull_test(iv)
+            out["weibull_shape_low"][i], out["weibull_shape_high"][i] = \
+                weibull_shape_interval(iv, confidence)
             out["r2_log_survival"][i], out["mean_survival_r2"][i] = log_survival_r2(ds, point)
         tasks = data.tasks_of_point(ds, point)
         out["dispersion"][i], out["dispersion_pvalue"][i] = dispersion_test(
@@ -419,6 +470,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         "weibull_scale": ("s", "Weibull scale"),
         "weibull_lr": ("1", "likelihood ratio 2(lW - lE)"),
         "weibull_pvalue": ("1", "chi2(1) p-value of Weibull vs exponential"),
+        "weibull_shape_low": ("1", "lower profile-likelihood bound of the Weibull shape"),
+        "weibull_shape_high": ("1", "upper profile-likelihood bound of the Weibull shape"),
         "r2_log_survival": ("1", "R^2 of a line through log S_KM(t)"),
         "mean_survival_r2": ("s", "-1/slope of that line"),
         "dispersion": ("1", "Pearson X2/(R-1) of jam counts between realizations"),

@@ -175,3 +175,19 @@ def test_dispersion_test_size_and_power():
     dispersion, p = survival.dispersion_test([1, 2, 25, 1], [5.0, 5.0, 5.0, 5.0])
     assert dispersion > 5 and p < 1e-6
     assert np.isnan(survival.dispersion_test([3], [5.0])[1])
+
+
+def test_weibull_shape_interval_covers_truth_with_censoring():
+    # 300 Weibull(c = 0.7) samples of 60 with random right-censoring of 10 of them.
+    rng = np.random.default_rng(21)
+    n_draws, covered = 300, 0
+    for _ in range(n_draws):
+        x = rng.weibull(0.7, 60) * 2.0
+        limit = rng.exponential(3.0, 10)
+        head = x[:10]
+        iv = Intervals(np.concatenate([x[10:], head[head <= limit]]), limit[head > limit],
+                       np.zeros(1))
+        low, high = survival.weibull_shape_interval(iv)
+        covered += low <= 0.7 <= high
+    low_band, high_band = _band(0.95, n_draws)
+    assert low_band <= covered / n_draws <= high_band
