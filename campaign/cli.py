@@ -9,6 +9,7 @@
     campaign report OUTPUT
     campaign bench [ARGS...]              the kernel benchmark (kernel.bench), arguments as is
     campaign bench-ensemble [--realizations N] [--ranks 1 2] ...
+    campaign warm                         compile (or load) the kernels into Numba's cache
 
 Run under ``mpirun -n N`` or alone. Exit status: see :mod:`campaign.run` (0 ok, 1 some
 realizations failed, 2 bad grid file or arguments, 3 interrupted, 4 dataset not written).
@@ -20,7 +21,7 @@ import argparse
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "run")
+SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "warm", "run")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     rest = argv[1:] if command in SUBCOMMANDS and argv[0] == command else argv
     try:
         return {"run": _run, "plan": _plan, "status": _status, "gather": _gather,
-                "report": _report, "bench-ensemble": _bench_ensemble}[command](rest, argv)
+                "report": _report, "bench-ensemble": _bench_ensemble,
+                "warm": _warm}[command](rest, argv)
     except BrokenPipeError:
         return 0
 
@@ -175,3 +177,26 @@ def _bench_ensemble(args: list[str], argv: list[str]) -> int:
     from campaign.bench import main as bench_main
 
     return bench_main(args)
+
+
+def _warm(args: list[str], argv: list[str]) -> int:
+    """Run a few steps of a tiny realization so that the kernels are compiled into (or loaded
+    from) Numba's cache, e.g. once per node into a node-local NUMBA_CACHE_DIR before a campaign
+    starts there (jobs/slurm.sh)."""
+    import os
+    import time
+
+    p = argparse.ArgumentParser(prog="campaign warm", description=_warm.__doc__)
+    try:
+        p.parse_args(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    from kernel import Realization, Scene
+
+    t0 = time.perf_counter()
+    scene = Scene(n_grains=20, hopper_width=0.05, outlet_width=0.02, max_time=0.05)
+    run = Realization(scene, seed=0, packing_cache=False)
+    run.advance(0.01)
+    print(f"campaign warm: kernels ready in {time.perf_counter() - t0:.1f} s "
+          f"(NUMBA_CACHE_DIR={os.environ.get('NUMBA_CACHE_DIR', '(default)')})")
+    return 0
