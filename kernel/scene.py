@@ -30,11 +30,19 @@ FRICTION_MODELS = ("static", "kinetic")
 INTEGRATORS = ("gear4", "verlet")
 SHAKE_DIRECTIONS = ("vertical", "horizontal")
 
-# A time step is safe when, for every kind of contact in the scene, ω Δt ≤ this and γ Δt ≤ this
-# (ω the fastest normal or tangential contact frequency, γ the strongest damping rate). Velocity
-# Verlet is unstable for an undamped spring at ω Δt = 2; half of that leaves room for damping
-# and for the Gear corrector, which is less tolerant.
-MAX_OMEGA_DT = 1.0
+# A time step is accepted when, for every kind of contact in the scene, ω Δt and γ Δt stay
+# below these limits (ω the fastest normal or tangential contact frequency, γ the strongest
+# normal damping rate, both per binary contact; the tangential dashpot is left out because the
+# Coulomb cap bounds the force it can exert). They lie well inside the binary
+# stability bounds (ω Δt = 2 for undamped Verlet) because a grain in a packing has several
+# contacts at once, and they were calibrated on hopper packings (docs/numerics.md): with the
+# default materials Gear failed at δ = 20 for one seed in six (γΔt = 0.10) and at δ = 10, Verlet
+# never settled at δ = 10 (ωΔt = 0.62, γΔt = 0.21); Gear at e = 0.05, δ = 50 (γΔt = 0.18) and
+# Verlet at e = 1e-3, δ = 50 (γΔt = 0.41) were unstable; Gear ran a size ratio of 4 from δ ≈ 40
+# (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit is set below the δ = 20
+# failure (ωΔt = 0.31), conservative for large size ratios.
+STABILITY_LIMITS = {"gear4": (0.3, 0.1), "verlet": (0.5, 0.2)}
+"""Integrator → (largest ω Δt, largest γ Δt)."""
 
 
 class SceneError(ValueError):
@@ -113,6 +121,9 @@ class Scene:
     "verlet": velocity Verlet."""
     steps_per_collision: float = 50.0
     """δ = τ_c/Δt."""
+    check_time_step: bool = True
+    """Refuse a Δt beyond the stability limits (STABILITY_LIMITS). Turn off only to study
+    what happens beyond them (convergence studies); the kernel still stops unstable runs."""
     overlap_limit: float = 0.2
     """A run stops as unstable when an overlap exceeds this fraction of the smaller diameter."""
     neighbour_skin: float = 0.25
@@ -285,12 +296,17 @@ class Scene:
         return kinds
 
     def max_stable_time_step(self) -> float:
-        """Largest Δt with ω Δt ≤ 1 and γ Δt ≤ 1 for every contact kind, s."""
-        rates = []
+        """Largest accepted Δt, s: ω Δt and γ Δt within :data:`STABILITY_LIMITS` of the
+        scene's integrator for every contact kind."""
+        omega_limit, gamma_limit = STABILITY_LIMITS[self.integrator]
+        bounds = []
         for kind in self.contact_kinds().values():
-            rates += [kind["omega_normal"], kind["omega_tangential"],
-                      kind["damping_normal"], kind["damping_tangential"]]
-        return MAX_OMEGA_DT / max(rates)
+            for omega in (kind["omega_normal"], kind["omega_tangential"]):
+                if omega > 0:
+                    bounds.append(omega_limit / omega)
+            if kind["damping_normal"] > 0:
+                bounds.append(gamma_limit / kind["damping_normal"])
+        return min(bounds)
 
     def summary(self) -> dict[str, float]:
         """Derived numbers worth reporting with a run."""
@@ -406,12 +422,14 @@ def _validate(s: Scene) -> None:
              f"got {s.exit_depth!r}")
     _require(s.field_window >= s.time_step, "field_window",
              f"must be at least one time step ({s.time_step:.3g} s), got {s.field_window!r}")
+    if s.integrator not in INTEGRATORS:
+        return
     dt_max = s.max_stable_time_step()
-    if s.time_step > dt_max:
+    if s.check_time_step and s.time_step > dt_max:
         delta_min = s.contact_time / dt_max
         raise SceneError(
             "steps_per_collision",
             f"δ = {s.steps_per_collision:g} gives Δt = {s.time_step:.3g} s, unsafe for the "
-            f"stiffest, lightest or most damped contact in this scene (safe Δt ≤ {dt_max:.3g} s); "
-            f"use steps_per_collision ≥ {math.ceil(delta_min)}",
+            f"stiffest, lightest or most damped contact in this scene with {s.integrator} "
+            f"(safe Δt ≤ {dt_max:.3g} s); use steps_per_collision ≥ {math.ceil(delta_min)}",
         )
