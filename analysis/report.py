@@ -21,7 +21,10 @@ import argparse
 import html as html_lib
 import json
 import math
+import os
+import shutil
 import sys
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +89,26 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
     """
     output_dir = Path(output_dir)
     ds = data.open_campaign(output_dir)
-    return build_report(ds, output_dir / REPORT_DIR, confidence=confidence, target=target,
-                        n_resamples=n_resamples, seed=seed, max_field_maps=max_field_maps)
+    final = output_dir / REPORT_DIR
+    # Build next to the old report and swap at the end: a reader never sees a half-written
+    # report, and figures of points that are gone do not linger from an earlier run.
+    # mkdir (not mkdtemp, which is private to the user) so the report gets the umask's mode.
+    staging = output_dir / f".report-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        build_report(ds, staging, confidence=confidence, target=target,
+                     n_resamples=n_resamples, seed=seed, max_field_maps=max_field_maps)
+        if final.exists():
+            old = final.with_name(f".report-old-{os.getpid()}")
+            final.rename(old)
+            staging.rename(final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            staging.rename(final)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+    return final
 
 
 def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target: float = 0.05,
