@@ -18,12 +18,14 @@ every estimator uses the finished realizations only.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import html as html_lib
 import json
 import math
 import os
 import shutil
 import sys
+import traceback
 import uuid
 from pathlib import Path
 
@@ -131,143 +133,151 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         return page.write(report_dir, fits)
 
     # --- survival -----------------------------------------------------------------------
-    surv = survival.fit(ds, confidence=confidence, n_resamples=n_resamples, seed=seed)
-    fits["survival"] = _records(surv)
-    page.add_summary(_survival_text(surv, confidence))
-    page.section("Survival times", SURVIVAL_METHOD)
-    page.table(report_dir, "survival", tables.flat(surv, [
-        "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
-        "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
-        "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_shape_low",
-        "weibull_shape_high", "weibull_pvalue",
-        "r2_log_survival", "dispersion_pvalue", "verdict"]),
-        "Survival statistics per grid point (times in s; dispersion_pvalue: common jam rate "
-        "across realizations)")
-    for across in _across_axes(pts):
-        for name, err, caption in (
-                ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),
-                ("mean_survival_algebraic", "mean_survival_algebraic_se",
-                 "algebraic mean survival time (s), as in the seed paper"),
-                ("n_jams", None, "number of jams (all finished realizations)"),
-                ("jams_per_realization", None, "jams per realization")):
-            for label, frame in tables.pivot(surv, name, across, err).items():
-                page.table(report_dir, f"{name}_by_{across}{_suffix(label)}", frame,
-                           f"{caption}{'; ' + label if label else ''}", index=True)
-    page.figure(report_dir, "mean_survival", figures.mean_survival(surv),
-                "Mean survival time against outlet width. The algebraic mean drops the "
-                "censored final intervals and is biased low where realizations see few jams.")
-    km_cache: dict[int, xr.Dataset] = {}
+    with page.guard(report_dir, "survival times"):
+        surv = survival.fit(ds, confidence=confidence, n_resamples=n_resamples, seed=seed)
+        fits["survival"] = _records(surv)
+        page.add_summary(_survival_text(surv, confidence))
+        page.section("Survival times", SURVIVAL_METHOD)
+        page.table(report_dir, "survival", tables.flat(surv, [
+            "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
+            "mean_survival_algebraic_se", "mean_survival", "mean_survival_low",
+            "mean_survival_high", "gof_pvalue", "weibull_shape", "weibull_shape_low",
+            "weibull_shape_high", "weibull_pvalue",
+            "r2_log_survival", "dispersion_pvalue", "verdict"]),
+            "Survival statistics per grid point (times in s; dispersion_pvalue: common jam rate "
+            "across realizations)")
+        for across in _across_axes(pts):
+            for name, err, caption in (
+                    ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),
+                    ("mean_survival_algebraic", "mean_survival_algebraic_se",
+                     "algebraic mean survival time (s), as in the seed paper"),
+                    ("n_jams", None, "number of jams (all finished realizations)"),
+                    ("jams_per_realization", None, "jams per realization")):
+                for label, frame in tables.pivot(surv, name, across, err).items():
+                    page.table(report_dir, f"{name}_by_{across}{_suffix(label)}", frame,
+                               f"{caption}{'; ' + label if label else ''}", index=True)
+        page.figure(report_dir, "mean_survival", figures.mean_survival(surv),
+                    "Mean survival time against outlet width. The algebraic mean drops the "
+                    "censored final intervals and is biased low where realizations see few jams.")
+        km_cache: dict[int, xr.Dataset] = {}
 
-    def km_of(point):
-        if point not in km_cache:
-            km_cache[point] = survival.kaplan_meier(ds, point, confidence)
-        return km_cache[point]
+        def km_of(point):
+            if point not in km_cache:
+                km_cache[point] = survival.kaplan_meier(ds, point, confidence)
+            return km_cache[point]
 
-    for c, members in enumerate(data.group_points(pts)):
-        if np.nansum(surv["n_jams"].values[members]) == 0:
-            continue
-        page.figure(report_dir, f"survival_curve{c}",
-                    figures.survival_curves(ds, surv, members, km_of),
-                    "Survival functions (log scale): a straight line is an exponential law.")
+        for c, members in enumerate(data.group_points(pts)):
+            if np.nansum(surv["n_jams"].values[members]) == 0:
+                continue
+            page.figure(report_dir, f"survival_curve{c}",
+                        figures.survival_curves(ds, surv, members, km_of),
+                        "Survival functions (log scale): a straight line is an exponential law.")
 
     # --- jam rate against time and grains --------------------------------------------------
-    page.section("Jam rate against elapsed time and grains remaining", RATE_METHOD)
-    rate_texts = []
-    fits["jam_rate"] = {}
-    for axis in ("time", "grains"):
-        rate = jamrate.fit(ds, axis, confidence=confidence)
-        fits["jam_rate"][axis] = _records(rate.drop_dims("bin"))
-        rate_texts.append(_rate_text(rate, axis, confidence))
-        page.table(report_dir, f"jam_rate_{axis}", tables.flat(rate, [
-            "constant_rate", "pvalue_any", "trend", "trend_se", "pvalue_trend", "verdict"]),
-            "Constant-rate tests against "
-            f"{'elapsed time' if axis == 'time' else 'grains remaining'}"
-            f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
-        page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
-                    "Jams per second of flow in bins of equal flowing time.")
-    page.add_summary(" ".join(rate_texts))
+    with page.guard(report_dir, "jam rate"):
+        page.section("Jam rate against elapsed time and grains remaining", RATE_METHOD)
+        rate_texts = []
+        fits["jam_rate"] = {}
+        for axis in ("time", "grains"):
+            rate = jamrate.fit(ds, axis, confidence=confidence)
+            fits["jam_rate"][axis] = _records(rate.drop_dims("bin"))
+            rate_texts.append(_rate_text(rate, axis, confidence))
+            page.table(report_dir, f"jam_rate_{axis}", tables.flat(rate, [
+                "constant_rate", "pvalue_any", "trend", "trend_se", "pvalue_trend", "verdict"]),
+                "Constant-rate tests against "
+                f"{'elapsed time' if axis == 'time' else 'grains remaining'}"
+                f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
+            page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
+                        "Jams per second of flow in bins of equal flowing time.")
+        page.add_summary(" ".join(rate_texts))
 
     # --- jam probability ---------------------------------------------------------------------
-    prob_points = jamprob.per_point(ds, confidence)
-    prob_fit = jamprob.fit(ds, confidence)
-    fits["jam_probability"] = {"points": _records(prob_points),
-                               "curves": _records_2d(prob_fit),
-                               "diameter": prob_fit.attrs["diameter"]}
-    page.add_summary(_jamprob_text(prob_points, prob_fit))
-    page.section("Jam probability against outlet width", JAMPROB_METHOD)
-    page.table(report_dir, "jam_probability", tables.flat(prob_points, [
-        "n_realizations", "n_jams", "grains_discharged", "jam_probability",
-        "jam_probability_low", "jam_probability_high", "jams_per_hopper"]),
-        "Jam probability per grain discharged (exact 95 % bounds)")
-    page.table(report_dir, "jam_probability_fits", _jamprob_frame(prob_fit),
-               "Poisson GLM fits, x = D/d: exponential p = exp(α − a x), gaussian "
-               "p = exp(α − b x²); D* where one jam per hopper-full is expected")
-    page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit),
-                "Jams per grain discharged; triangles are upper bounds at points without jams.")
+    with page.guard(report_dir, "jam probability"):
+        prob_points = jamprob.per_point(ds, confidence)
+        prob_fit = jamprob.fit(ds, confidence)
+        fits["jam_probability"] = {"points": _records(prob_points),
+                                   "curves": _records_2d(prob_fit),
+                                   "diameter": prob_fit.attrs["diameter"]}
+        page.add_summary(_jamprob_text(prob_points, prob_fit))
+        page.section("Jam probability against outlet width", JAMPROB_METHOD)
+        page.table(report_dir, "jam_probability", tables.flat(prob_points, [
+            "n_realizations", "n_jams", "grains_discharged", "jam_probability",
+            "jam_probability_low", "jam_probability_high", "jams_per_hopper"]),
+            "Jam probability per grain discharged (exact 95 % bounds)")
+        page.table(report_dir, "jam_probability_fits", _jamprob_frame(prob_fit),
+                   "Poisson GLM fits, x = D/d: exponential p = exp(α − a x), gaussian "
+                   "p = exp(α − b x²); D* where one jam per hopper-full is expected")
+        page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit),
+                    "Jams per grain discharged; triangles are upper bounds at points without jams.")
 
     # --- flux -----------------------------------------------------------------------------
-    flux_points = flux.per_point(ds, confidence, n_resamples=max(n_resamples, 199), seed=seed)
-    flux_fit = flux.fit(ds, flux_points, confidence)
-    fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
-        flux_fit.drop_vars("curve_points"), dim="curve"), "rule": flux_points.attrs["rule"]}
-    page.add_summary(_flux_text(flux_fit))
-    page.section("Mass flux and the Beverloo law", FLUX_METHOD)
-    page.table(report_dir, "mass_flux", tables.flat(flux_points, [
-        "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
-        "bulk_density", "mean_diameter"]),
-        "Mass flux per point (kg s⁻¹; realization bootstrap), measured ρ_b (kg m⁻²) and d (m)")
-    page.table(report_dir, "beverloo", _curve_frame(flux_fit, [
-        "n_widths", "n_observations", "C", "C_low", "C_high", "k", "k_low", "k_high",
-        "cov_Ck", "lack_of_fit_pvalue", "relative_scatter", "exponent", "exponent_se",
-        "verdict"]), "2D Beverloo fits per curve (intervals: Student t, realizations as "
-        "observations)")
-    page.figure(report_dir, "mass_flux", figures.flux_beverloo(flux_points, flux_fit),
-                "Steady mass flux: exits between the 10 % and 90 % quantiles, shaking excluded.")
-    if np.isfinite(flux_fit["k"].values).any():
-        page.figure(report_dir, "beverloo_k", figures.beverloo_k(flux_fit),
-                    "Beverloo k and C against wall angle.")
+    with page.guard(report_dir, "mass flux"):
+        flux_points = flux.per_point(ds, confidence, n_resamples=max(n_resamples, 199), seed=seed)
+        flux_fit = flux.fit(ds, flux_points, confidence)
+        fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
+            flux_fit.drop_vars("curve_points"), dim="curve"), "rule": flux_points.attrs["rule"]}
+        page.add_summary(_flux_text(flux_fit))
+        page.section("Mass flux and the Beverloo law", FLUX_METHOD)
+        page.table(report_dir, "mass_flux", tables.flat(flux_points, [
+            "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
+            "bulk_density", "mean_diameter"]),
+            "Mass flux per point (kg s⁻¹; realization bootstrap), measured ρ_b (kg m⁻²) and d (m)")
+        page.table(report_dir, "beverloo", _curve_frame(flux_fit, [
+            "n_widths", "n_observations", "C", "C_low", "C_high", "k", "k_low", "k_high",
+            "cov_Ck", "lack_of_fit_pvalue", "relative_scatter", "exponent", "exponent_se",
+            "verdict"]), "2D Beverloo fits per curve (intervals: Student t, realizations as "
+            "observations)")
+        page.figure(report_dir, "mass_flux", figures.flux_beverloo(flux_points, flux_fit),
+                    "Steady mass flux: exits between the 10 % and 90 % quantiles, shaking "
+                    "excluded.")
+        if np.isfinite(flux_fit["k"].values).any():
+            page.figure(report_dir, "beverloo_k", figures.beverloo_k(flux_fit),
+                        "Beverloo k and C against wall angle.")
 
     # --- empty time and other axes ----------------------------------------------------------
-    empty = tables.empty_time(ds)
-    fits["empty_time"] = _records(empty)
-    page.section("Empty time", "Time to empty the hopper, shaking time excluded, over the "
-                 "realizations that emptied.")
-    page.table(report_dir, "empty_time", tables.flat(empty), "Empty time per grid point (s)")
-    for across in _across_axes(pts):
-        for label, frame in tables.pivot(empty, "empty_time", across, "empty_time_se").items():
-            page.table(report_dir, f"empty_time_by_{across}{_suffix(label)}", frame,
-                       f"mean empty time ± s.e. (s){'; ' + label if label else ''}", index=True)
-    page.figure(report_dir, "grains_remaining", figures.grains_remaining(ds),
-                "Grains in the hopper against time for a few realizations per point.")
+    with page.guard(report_dir, "empty time"):
+        empty = tables.empty_time(ds)
+        fits["empty_time"] = _records(empty)
+        page.section("Empty time", "Time to empty the hopper, shaking time excluded, over the "
+                     "realizations that emptied.")
+        page.table(report_dir, "empty_time", tables.flat(empty), "Empty time per grid point (s)")
+        for across in _across_axes(pts):
+            for label, frame in tables.pivot(empty, "empty_time", across, "empty_time_se").items():
+                page.table(report_dir, f"empty_time_by_{across}{_suffix(label)}", frame,
+                           f"mean empty time ± s.e. (s){'; ' + label if label else ''}", index=True)
+        page.figure(report_dir, "grains_remaining", figures.grains_remaining(ds),
+                    "Grains in the hopper against time for a few realizations per point.")
 
     # --- fields --------------------------------------------------------------------------
-    avg = fields.average(ds)
-    if avg is None:
-        page.section("Fields", "This campaign recorded no coarse-grained fields "
-                     "(scene parameter fields = false).")
-    else:
-        avg.to_netcdf(report_dir / "fields.nc")
-        shown = _field_points(avg, max_field_maps)
-        page.section("Fields", "Mean and fluctuation of the coarse-grained fields, pooled over "
-                     "realizations with the time windows as weights. Maps are drawn for the "
-                     f"smallest and largest outlet of each curve ({len(shown)} of "
-                     f"{int((avg['n_field_realizations'].values > 0).sum())} points with "
-                     "fields); all points are in fields.nc.")
-        for i in shown:
-            outline = fields.hopper_outline(data.scene_of_point(ds, pts, i))
-            page.figure(report_dir, f"fields_point{int(pts['point'].values[i])}",
-                        figures.field_maps(avg, i, outline), data.describe_point(pts, i))
+    with page.guard(report_dir, "fields"):
+        avg = fields.average(ds)
+        if avg is None:
+            page.section("Fields", "This campaign recorded no coarse-grained fields "
+                         "(scene parameter fields = false).")
+        else:
+            avg.to_netcdf(report_dir / "fields.nc")
+            shown = _field_points(avg, max_field_maps)
+            page.section("Fields", "Mean and fluctuation of the coarse-grained fields, pooled over "
+                         "realizations with the time windows as weights. Maps are drawn for the "
+                         f"smallest and largest outlet of each curve ({len(shown)} of "
+                         f"{int((avg['n_field_realizations'].values > 0).sum())} points with "
+                         "fields); all points are in fields.nc.")
+            for i in shown:
+                outline = fields.hopper_outline(data.scene_of_point(ds, pts, i))
+                page.figure(report_dir, f"fields_point{int(pts['point'].values[i])}",
+                            figures.field_maps(avg, i, outline), data.describe_point(pts, i))
 
     # --- convergence -------------------------------------------------------------------------
-    plan = convergence.plan(ds, target)
-    hist = convergence.history(ds)
-    fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
-    page.add_summary(_convergence_text(plan, target))
-    page.section("Error against run time", CONVERGENCE_METHOD)
-    page.table(report_dir, "convergence", _plan_frame(plan),
-               f"Relative standard errors and realizations needed for {100 * target:g} %")
-    page.figure(report_dir, "convergence", figures.convergence(hist, target),
-                "Relative standard error of each headline statistic against core-hours.")
+    with page.guard(report_dir, "error against run time"):
+        plan = convergence.plan(ds, target)
+        hist = convergence.history(ds)
+        fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
+        page.add_summary(_convergence_text(plan, target))
+        page.section("Error against run time", CONVERGENCE_METHOD)
+        page.table(report_dir, "convergence", _plan_frame(plan),
+                   f"Relative standard errors and realizations needed for {100 * target:g} %")
+        page.figure(report_dir, "convergence", figures.convergence(hist, target),
+                    "Relative standard error of each headline statistic against core-hours.")
     return page.write(report_dir, fits)
 
 
@@ -554,6 +564,23 @@ class _Page:
         self.provenance = {k: ds.attrs[k] for k in (
             "campaign_name", "git_commit", "hopperflow_version", "started", "finished", "host")
             if k in ds.attrs}
+
+    @contextlib.contextmanager
+    def guard(self, directory, name):
+        """Run one section; if it fails, say so on the page and in errors.txt, and go on.
+
+        A report that stops at the first odd dataset helps nobody: the other sections are
+        still worth having, and the failure is visible where the section would have been.
+        """
+        try:
+            yield
+        except Exception as err:  # noqa: BLE001 -- recorded and shown, never silent
+            with open(directory / "errors.txt", "a", encoding="utf-8") as log:
+                log.write(f"--- {name}\n{traceback.format_exc()}\n")
+            message = (f"The {name} section could not be computed ({type(err).__name__}: "
+                       f"{err}); see errors.txt. Please report it with the dataset.")
+            self.parts.append(f"<p><strong>{_esc(message)}</strong></p>")
+            self.add_summary(message)
 
     def summary_here(self):
         """Mark where the summary list goes (it is filled as the estimators run)."""

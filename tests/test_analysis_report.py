@@ -49,6 +49,7 @@ def test_report_writes_everything(campaign_dir, report_dir):
         assert (report_dir / "tables" / f"{name}.csv").exists()
         assert (report_dir / "tables" / f"{name}.md").read_text(encoding="utf-8").count("|") > 4
     assert (report_dir / "fields.nc").exists()
+    assert not (report_dir / "errors.txt").exists()
     # Strict JSON (no NaN), with the headline fits.
     fits = json.loads((report_dir / "fits.json").read_text(encoding="utf-8"),
                       parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
@@ -186,3 +187,20 @@ def test_convergence_plan_follows_inverse_square_root():
     assert needed == np.ceil(6 * (rel / 0.05) ** 2)
     hist = convergence.history(ds)
     assert np.all(np.diff(hist["core_hours"].values[0]) > 0)
+
+
+def test_a_failing_section_is_reported_and_the_rest_written(tmp_path, monkeypatch):
+    from analysis import jamprob
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("deliberately broken for the test")
+
+    monkeypatch.setattr(jamprob, "fit", broken)
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.036, 0.042), wall_angles=(60.0,),
+                                 n_realizations=2, seed=2)
+    out = report.build_report(ds, tmp_path / "report", n_resamples=19)
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "jam probability section could not be computed" in page
+    assert "deliberately broken" in (out / "errors.txt").read_text(encoding="utf-8")
+    assert (out / "figures" / "mass_flux.png").exists()         # later sections still ran
+    assert (out / "figures" / "convergence.png").exists()
