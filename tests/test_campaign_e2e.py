@@ -167,8 +167,11 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(reference, tmp_path):
     output = tmp_path / "out"
     proc = start(grid, output, 2)
     wait_for_tasks(output, 2, proc)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+    ranks = [p for p in descendants(proc.pid)
+             if b"PMI_RANK=" in Path(f"/proc/{p}/environ").read_bytes()]
+    kill_all(proc)
+    time.sleep(0.5)
+    assert len(ranks) == 2 and not any(alive(p) for p in ranks)
     done_before = len(list((output / "tasks").glob("*.h5")))
     assert 2 <= done_before < 8
     # A half-written task file (as a crash in the middle of writing would leave, were files
@@ -183,13 +186,67 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(reference, tmp_path):
     assert_same(ref, output)
 
 
-def test_sigterm_checkpoints_then_rerun_resumes_identically(reference, tmp_path):
+def descendants(pid: int) -> list[int]:
+    """All processes below ``pid`` (Linux /proc). Hydra starts each rank in its own session,
+    so a process-group kill of mpiexec would not reach the ranks."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            parent = int(stat.rsplit(")", 1)[1].split()[1])
+            children.setdefault(parent, []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def rank_pid(launcher: subprocess.Popen, rank: int) -> int:
+    """Process id of one MPI rank started by ``launcher`` (Hydra sets PMI_RANK)."""
+    for pid in descendants(launcher.pid):
+        try:
+            environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"PMI_RANK={rank}".encode() in environ:
+            return pid
+    pytest.skip(f"cannot find the process of rank {rank}")
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def kill_all(launcher: subprocess.Popen) -> None:
+    """kill -9 the launcher and every process under it at once (as a node failure would)."""
+    for pid in [launcher.pid] + descendants(launcher.pid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    launcher.wait(timeout=30)
+
+
+@pytest.mark.parametrize("how", ["SIGTERM to mpiexec", "SIGUSR1 to rank 1 only"])
+def test_signal_checkpoints_then_rerun_resumes_identically(reference, tmp_path, how):
     grid, ref = reference
     output = tmp_path / "out"
     proc = start(grid, output, 2)
     wait_for_tasks(output, 1, proc)
     t0 = time.monotonic()
-    proc.send_signal(signal.SIGTERM)  # to mpiexec, which forwards it to the ranks
+    if how.startswith("SIGTERM"):
+        proc.send_signal(signal.SIGTERM)  # mpiexec forwards it to every rank
+    else:  # a signal reaching one worker only: it tells rank 0, which stops everyone
+        os.kill(rank_pid(proc, 1), signal.SIGUSR1)
     out, err = proc.communicate(timeout=60)
     assert time.monotonic() - t0 < 30, "ranks did not exit promptly"
     assert proc.returncode == 3, err
