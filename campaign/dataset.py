@@ -135,8 +135,6 @@ FIELD_QUANTITIES = ("speed", "vx", "vy", "pressure")
 def gather(output: str | Path, grid: Grid | None = None) -> Path:
     """Consolidate the task files under ``output`` into ``output/campaign.nc`` (atomically)
     and return its path."""
-    import xarray as xr
-
     store = Store(output)
     if grid is None:
         if not store.grid_path.exists():

@@ -17,7 +17,7 @@ import sys
 import time
 
 from campaign.grid import Task
-from campaign.history import DONE, FAILED, PENDING, History
+from campaign.history import FAILED, PENDING, History
 from campaign.progress import Progress
 from campaign.store import Store
 from campaign.tags import Tag
@@ -146,9 +146,3 @@ class Manager:
     def complete(self) -> bool:
         counts = self.history.counts()
         return counts[PENDING] == 0 and counts["running"] == 0
-
-    def outcome_counts(self) -> dict[str, int]:
-        return self.history.counts()
-
-
-__all__ = ["Manager", "DONE", "FAILED"]

@@ -13,7 +13,6 @@ written to the task's file): one bad realization never stops a campaign.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import sys
 import time
@@ -100,7 +99,6 @@ def run_task(task: Task, store: Store, rank: int, *, service_interval: float,
     started = time.time()
     compute = io = service = 0.0
     checkpoint = store.checkpoint_path(task.task_id)
-    checkpointed = False
     try:
         from kernel import Realization, Scene
 
@@ -139,7 +137,6 @@ def run_task(task: Task, store: Store, rank: int, *, service_interval: float,
             due = time.monotonic() - last_checkpoint >= checkpoint_interval
             if stop or due:
                 io += _save_checkpoint(run, checkpoint)
-                checkpointed = True
                 last_checkpoint = time.monotonic()
             if stop:
                 return TaskReport(task.task_id, rank, INTERRUPTED, checkpointed=True,

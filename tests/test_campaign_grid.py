@@ -164,3 +164,22 @@ def test_malformed_grid_names_key_and_line(case):
     assert error.line == line, message
     if line is not None:
         assert message.startswith(f"g.toml:{line}: "), message
+
+
+def test_plan_prints_tasks_and_core_hours(tmp_path, capsys):
+    from campaign.cli import main
+
+    path = tmp_path / "table3.toml"
+    path.write_text(GOOD)
+    assert main(["plan", str(path), "--ranks", "4", "--tasks"]) == 0
+    out = capsys.readouterr().out
+    assert "3 grid points, 9 tasks" in out
+    assert "core-hours" in out and "on 4 ranks" in out
+    assert "outlet_width=0.027 wall_angle=45" in out
+    grid = parse(GOOD)
+    for task in grid.tasks():
+        assert task.task_id in out and str(task.seed) in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(GOOD.replace("seed = 20131205", "seed = \"x\""))
+    assert main(["plan", str(bad)]) == 2
+    assert "seed" in capsys.readouterr().err

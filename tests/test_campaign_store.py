@@ -9,7 +9,6 @@ import types
 from pathlib import Path
 
 import numpy as np
-import pytest
 import xarray as xr
 
 from campaign.dataset import VARIABLES, build_dataset, gather
