@@ -31,7 +31,7 @@ def campaign_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def report_dir(campaign_dir):
-    return report.write_report(campaign_dir, n_resamples=99, max_field_maps=2)
+    return report.write_report(campaign_dir, n_resamples=99, max_field_maps=1)
 
 
 def test_report_writes_everything(campaign_dir, report_dir):
