@@ -228,15 +228,17 @@ def hopper_run(scene: Scene, seed: int) -> dict:
     from .realization import KernelError, Realization
 
     run = Realization(scene, seed, packing_cache=False)
+    # Timed here: a run that fails while settling does not record its settling wall time.
+    start = time.perf_counter()
     try:
         r = run.run(1.0)
     except KernelError as error:  # an unstable δ is a result of the study, not a crash
         return {"mass_flux": math.nan, "speed": None, "windows": None,
-                "wall_time": run.wall_time + run.settle_wall_time,
+                "wall_time": time.perf_counter() - start,
                 "status": f"KernelError({error.cause})", "max_overlap_fraction": math.nan,
                 "n_steps": 0, "n_jams": 0}
     return {"mass_flux": r.mass_flux, "speed": r.fields["speed_mean"],
-            "windows": r.fields["window_count"], "wall_time": r.wall_time + r.settle_wall_time,
+            "windows": r.fields["window_count"], "wall_time": time.perf_counter() - start,
             "status": r.status, "max_overlap_fraction": r.max_overlap_fraction,
             "n_steps": r.n_steps, "n_jams": r.n_jams}
 
@@ -372,6 +374,8 @@ def write_table(rows, out: Path) -> None:
         quantity = quantity.replace("|", "\\|")
         err = "reference" if r.get("reference") else (
             f"{r['error']:.2e}" if np.isfinite(r["error"]) else f"failed: {r.get('statuses')}")
+        if r.get("statuses") and "KernelError" in r["statuses"] and np.isfinite(r["error"]):
+            err += f" ({r['statuses']})"
         noise = f"{r['noise']:.1e}" if np.isfinite(r["noise"]) else ""
         order = f"{r['order']:.2f}" if np.isfinite(r.get("order", math.nan)) else "–"
         lines.append(f"| {problem} | {quantity} | {r['integrator']} | {r['delta']:g} | {err} | "

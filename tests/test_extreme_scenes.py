@@ -174,17 +174,17 @@ def test_smallest_accepted_step_resolves_strong_damping(integrator):
 @pytest.mark.xfail(strict=True, reason=(
     "kernel gap: with the default materials (e = 0.5, μ = 0.8) the Scene accepts δ ≥ 7, but a "
     "300-grain packing overlaps with Gear at δ = 10 and never settles with Verlet at δ = 10 "
-    "(grains jitter at 0.15-0.34 m/s after 10 s) nor, for one seed in six, with Gear at δ = 20: "
-    "the per-contact check ignores that a grain has several contacts (docs/numerics.md, gap 1; "
+    "(grains jitter at 0.15-0.34 m/s after 10 s) nor with Gear at δ = 20 (2-4 cm/s): the "
+    "per-contact check ignores that a grain has several contacts (docs/numerics.md, gap 1; "
     "found by campaign converge)"))
-@pytest.mark.parametrize("integrator,delta,seed", [("gear4", 10.0, 1), ("verlet", 10.0, 1),
-                                                   ("gear4", 20.0, 5)])
-def test_default_materials_settle_at_every_accepted_step(integrator, delta, seed):
+@pytest.mark.parametrize("integrator,delta", [("gear4", 10.0), ("verlet", 10.0),
+                                              ("gear4", 20.0)])
+def test_default_materials_settle_at_every_accepted_step(integrator, delta):
     from kernel.converge import HOPPER
 
-    scene = Scene(**{**HOPPER, "fields": False, "max_settle_time": 2.0}, integrator=integrator,
-                  steps_per_collision=delta)
-    assert_sound(Realization(scene, seed, packing_cache=False).run(1.0), scene)
+    scene = Scene(**{**HOPPER, "n_grains": 300, "fields": False, "max_settle_time": 2.0},
+                  integrator=integrator, steps_per_collision=delta)
+    assert_sound(Realization(scene, 1, packing_cache=False).run(1.0), scene)
 
 
 # --- friction -------------------------------------------------------------------------------
