@@ -5,7 +5,8 @@ integrator and every δ = τ_c/Δt it runs four reference problems and records t
 wall time each cost:
 
 - **binary normal collision** (two large grains, e_n = 0.5, no friction): restitution and
-  contact duration against the clipped spring-dashpot theory (:func:`kernel.theory.normal_collision`);
+  contact duration against the clipped spring-dashpot theory
+  (:func:`kernel.theory.normal_collision`);
 - **oblique sliding impact** on a flat wall (μ = 0.1, gross sliding): rebound spin and
   tangential speed against the Coulomb impulse J_t = μ (1 + e) m v_n
   (:func:`kernel.theory.sliding_impact`, with e from the normal theory);
@@ -306,16 +307,31 @@ def observed_order(deltas, errors, floor=None) -> float:
     return float(slope)
 
 
+def accepted_by_scene(scene: Scene) -> bool:
+    """Whether the scene's δ is within the Scene's stability limits (check_time_step on)."""
+    from .scene import SceneError
+
+    try:
+        scene.replace(check_time_step=True)
+    except SceneError:
+        return False
+    return True
+
+
 def run_study(deltas=DEFAULT_DELTAS, integrators=DEFAULT_INTEGRATORS, seeds=(1, 2, 3),
               hopper: dict | None = None, log=print) -> list[dict]:
     """Run every problem at every (integrator, δ); return the table rows (see :func:`main`)."""
-    base = Scene()
+    # The study goes beyond the Scene's stability limits on purpose (check_time_step off):
+    # where they lie is one of its results. The table marks the δ a Scene would refuse.
+    base = Scene(check_time_step=False)
     rows = []
-    hopper_scene = Scene(**(HOPPER if hopper is None else hopper))
+    hopper_scene = Scene(**{**(HOPPER if hopper is None else hopper), "check_time_step": False})
     hopper_runs = {}
+    accepted = {}
     for integrator in integrators:
         for delta in deltas:
             scene = base.replace(integrator=integrator, steps_per_collision=float(delta))
+            accepted[(integrator, float(delta))] = accepted_by_scene(scene)
             t0 = time.perf_counter()
             results = [normal_collision_error(scene), oblique_impact_error(scene),
                        energy_drift_error(scene)]
@@ -344,6 +360,8 @@ def run_study(deltas=DEFAULT_DELTAS, integrators=DEFAULT_INTEGRATORS, seeds=(1, 
                              "mass_flux": h["mass_flux"], "statuses": "/".join(h["statuses"]),
                              "n_steps_note": "mean over seeds",
                              "reference": h["is_reference"]})
+    for r in rows:
+        r["accepted"] = accepted[(r["integrator"], r["delta"])]
     for metric in PROBLEMS:
         for integrator in integrators:
             sel = [r for r in rows if r["metric"] == metric and r["integrator"] == integrator]
@@ -357,8 +375,8 @@ def run_study(deltas=DEFAULT_DELTAS, integrators=DEFAULT_INTEGRATORS, seeds=(1, 
 
 
 # --- output -----------------------------------------------------------------------------------
-COLUMNS = ("metric", "integrator", "delta", "error", "noise", "wall_time", "steps", "order",
-           "max_overlap_fraction")
+COLUMNS = ("metric", "integrator", "delta", "accepted", "error", "noise", "wall_time", "steps",
+           "order", "max_overlap_fraction")
 
 
 def write_table(rows, out: Path) -> None:
@@ -367,7 +385,9 @@ def write_table(rows, out: Path) -> None:
         w.writeheader()
         for r in rows:
             w.writerow(r)
-    lines = ["| problem | quantity | integrator | δ | rel. error | noise floor | wall time (s) "
+    lines = ["δ marked * is beyond the Scene's stability limits (refused unless "
+             "check_time_step = false).", "",
+             "| problem | quantity | integrator | δ | rel. error | noise floor | wall time (s) "
              "| order p | max overlap / d |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         problem, quantity = PROBLEMS[r["metric"]]
@@ -378,7 +398,9 @@ def write_table(rows, out: Path) -> None:
             err += f" ({r['statuses']})"
         noise = f"{r['noise']:.1e}" if np.isfinite(r["noise"]) else ""
         order = f"{r['order']:.2f}" if np.isfinite(r.get("order", math.nan)) else "–"
-        lines.append(f"| {problem} | {quantity} | {r['integrator']} | {r['delta']:g} | {err} | "
+        star = "" if r.get("accepted", True) else "*"
+        lines.append(f"| {problem} | {quantity} | {r['integrator']} | {r['delta']:g}{star} | "
+                     f"{err} | "
                      f"{noise} | {r['wall_time']:.3g} | {order} | "
                      f"{r['max_overlap_fraction']:.2e} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
@@ -414,7 +436,8 @@ def plot(rows, out: Path) -> None:
                 label = integrator + (f" (p = {order:.1f})" if np.isfinite(order) else "")
                 ax.plot(x, y, label=label, **STYLE[integrator])
                 for r, xi, yi in zip(sel, x, y):
-                    ax.annotate(f"δ={r['delta']:g}", (xi, yi), textcoords="offset points",
+                    star = "" if r.get("accepted", True) else "*"
+                    ax.annotate(f"δ={r['delta']:g}{star}", (xi, yi), textcoords="offset points",
                                 xytext=(4, 3), fontsize=7, color=STYLE[integrator]["color"])
             noisy = [r for r in rows if r["metric"] == metric and np.isfinite(r["noise"])]
             if noisy:
@@ -454,7 +477,9 @@ def plot(rows, out: Path) -> None:
         for ax in list(axes.flat)[len(metrics):]:
             ax.axis("off")
         what = "wall time per run" if xname == "wall_time" else "steps per collision"
-        fig.suptitle(f"hopperflow work-precision: error against {what}", fontsize=11)
+        fig.suptitle(f"hopperflow work-precision: error against {what}"
+                     "   (δ* : beyond the Scene's stability limit, run with check_time_step off)",
+                     fontsize=11)
         fig.tight_layout()
         fig.savefig(out / filename, dpi=110)
         plt.close(fig)

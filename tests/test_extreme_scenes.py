@@ -1,7 +1,8 @@
 """Stiff and extreme scenes: each either runs and gives physical results, or stops quickly with
 a clear status or error. None hangs, none writes NaN where a number was measured, none carries on
-unstable. docs/numerics.md tabulates what each case does; cases the kernel cannot yet handle are
-strict xfails naming the gap (their reproducers and the suggested changes are in that page).
+unstable. docs/numerics.md tabulates what each case does. Cases that were kernel gaps when this
+suite was written (docs/numerics.md, "Kernel gaps") are kept as regression tests; gaps still
+open are strict xfails naming the gap.
 """
 
 import math
@@ -137,53 +138,72 @@ def test_strongly_damped_hopper_runs_at_fine_step(integrator, delta):
     assert r.status == "empty"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel gap: the time-step check (γΔt ≤ 1 per contact) accepts δ at which strongly damped "
-    "contacts are inaccurate (e = 1e-4 at δ = 28: rebound 0.72 against 0.025) or unstable in "
-    "packings (Gear: e ≤ 0.05 at δ = 50; Verlet: e = 1e-3 at δ = 50); Scene should refuse "
-    "such δ (docs/numerics.md, gap 1)"))
+# Regression tests for numerics gap 1 (docs/numerics.md): the Scene used to accept δ at which
+# strongly damped or default packings were inaccurate or unstable. Since d603098 the limits are
+# per integrator and calibrated on packings; each case below is now refused or runs.
 @pytest.mark.parametrize("integrator,restitution", [("gear4", 1e-4), ("gear4", 0.05),
                                                     ("verlet", 1e-3)])
-def test_strong_damping_is_refused_or_runs(integrator, restitution):
-    """Whatever δ the Scene accepts, a strongly damped hopper must either be refused up front
-    or run; at the default δ = 50 neither happens yet."""
-    try:
-        scene = Scene(**SMALL, restitution=restitution, wall_restitution=restitution,
-                      integrator=integrator, max_settle_time=2.0)
-    except SceneError as error:
-        assert error.key == "steps_per_collision"
-        return
-    r = Realization(scene, 1, packing_cache=False).run(1.0)
-    assert_sound(r, scene)
+def test_strong_damping_at_default_step_is_refused(integrator, restitution):
+    """At δ = 50 these hoppers never settled or overlapped; now the Scene refuses them."""
+    with pytest.raises(SceneError) as info:
+        Scene(**SMALL, restitution=restitution, wall_restitution=restitution,
+              integrator=integrator)
+    assert info.value.key == "steps_per_collision"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel gap: at δ = 28, the smallest δ the Scene accepts for e = 1e-4, the binary "
-    "restitution is 0.72 (Gear) and 0.20 (Verlet) against 0.025 (docs/numerics.md, gap 1)"))
+def _smallest_accepted(**changes):
+    scene = Scene(**changes, check_time_step=False)
+    delta = float(math.ceil(scene.contact_time / scene.max_stable_time_step()))
+    return scene.replace(steps_per_collision=delta, check_time_step=True)
+
+
 @pytest.mark.parametrize("integrator", ["gear4", "verlet"])
 def test_smallest_accepted_step_resolves_strong_damping(integrator):
-    scene = Scene(restitution=1e-4, wall_restitution=1e-4, friction=0.0, wall_friction=0.0,
-                  integrator=integrator)
-    delta_min = math.ceil(scene.contact_time / scene.max_stable_time_step())
-    scene = scene.replace(steps_per_collision=float(delta_min))
+    """e = 1e-4: at the smallest accepted δ the binary rebound is within 5 % of the theory's
+    0.025 (at the old minimum, δ = 28, it was 0.72 with Gear and 0.20 with Verlet)."""
+    scene = _smallest_accepted(restitution=1e-4, wall_restitution=1e-4, friction=0.0,
+                               wall_friction=0.0, integrator=integrator)
     theory = normal_collision(scene.normal_stiffness, scene.normal_damping,
                               scene.large_mass / 2, 0.3)
-    assert _binary_restitution(scene, False) == pytest.approx(theory.restitution, rel=0.2)
+    assert _binary_restitution(scene, False) == pytest.approx(theory.restitution, rel=0.05)
+
+
+@pytest.mark.parametrize("integrator,delta", [("gear4", 10.0), ("verlet", 10.0),
+                                              ("gear4", 20.0)])
+def test_default_materials_unstable_steps_are_refused(integrator, delta):
+    """A 300-grain packing overlapped (Gear, δ = 10) or never settled (Verlet δ = 10, Gear
+    δ = 20: grains jittering at 2-34 cm/s after 10 s); these δ are now refused."""
+    from kernel.converge import HOPPER
+
+    with pytest.raises(SceneError):
+        Scene(**{**HOPPER, "n_grains": 300}, integrator=integrator, steps_per_collision=delta)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_default_materials_settle_at_gears_smallest_accepted_step(seed):
+    """Gear at δ = 21 (its minimum for the default materials): 4-9 s a seed."""
+    from kernel.converge import HOPPER
+
+    scene = _smallest_accepted(**{**HOPPER, "n_grains": 300, "fields": False},
+                               integrator="gear4")
+    assert_sound(Realization(scene, seed, packing_cache=False).run(1.0), scene)
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "kernel gap: with the default materials (e = 0.5, μ = 0.8) the Scene accepts δ ≥ 7, but a "
-    "300-grain packing overlaps with Gear at δ = 10 and never settles with Verlet at δ = 10 "
-    "(grains jitter at 0.15-0.34 m/s after 10 s) nor with Gear at δ = 20 (2-4 cm/s): the "
-    "per-contact check ignores that a grain has several contacts (docs/numerics.md, gap 1; "
-    "found by campaign converge)"))
-@pytest.mark.parametrize("integrator,delta", [("gear4", 10.0), ("verlet", 10.0),
-                                              ("gear4", 20.0)])
-def test_default_materials_settle_at_every_accepted_step(integrator, delta):
+    "kernel gap 1, still open for Verlet (docs/numerics.md): at the smallest δ the Scene "
+    "accepts with Verlet (13 for the default materials, 30 at e = 0.05) the packing never "
+    "settles (grains keep jittering; 3/3 seeds); the Verlet limits (ωΔt ≤ 0.5, γΔt ≤ 0.2) are "
+    "too loose: the same hopper settles at δ = 20 (6/6 seeds)"))
+@pytest.mark.parametrize("case", ["default materials, 300 grains", "e = 0.05, 150 grains"])
+def test_verlet_settles_at_its_smallest_accepted_step(case):
     from kernel.converge import HOPPER
 
-    scene = Scene(**{**HOPPER, "n_grains": 300, "fields": False, "max_settle_time": 2.0},
-                  integrator=integrator, steps_per_collision=delta)
+    if case.startswith("default"):
+        base = {**HOPPER, "n_grains": 300, "fields": False}
+    else:
+        base = {**SMALL, "restitution": 0.05, "wall_restitution": 0.05}
+    scene = _smallest_accepted(**base, integrator="verlet", max_settle_time=2.0)
     assert_sound(Realization(scene, 1, packing_cache=False).run(1.0), scene)
 
 
@@ -214,42 +234,36 @@ RATIO4 = dict(small_diameter=D_L / 4)
 
 
 def test_size_ratio_four_needs_a_smaller_step_and_says_so():
-    """d_l/d_s = 4: the lightest grains are 16× lighter, the small–wall tangential contact the
-    fastest (ω_t Δt ≤ 1 needs δ ≥ 20); δ = 15 is fine at the default ratio but refused here,
-    naming steps_per_collision and the minimum."""
-    Scene(steps_per_collision=15.0)
+    """d_l/d_s = 4: the lightest grains are 16× lighter and their contacts 4× faster; a δ
+    accepted at the default ratio is refused here, naming steps_per_collision and the minimum,
+    which is accepted. A ratio above 4 is refused."""
+    delta_min = _smallest_accepted(**RATIO4).steps_per_collision
+    assert delta_min > _smallest_accepted().steps_per_collision * 2
+    Scene(steps_per_collision=delta_min - 5)
     with pytest.raises(SceneError) as info:
-        Scene(**RATIO4, steps_per_collision=15.0)
-    assert info.value.key == "steps_per_collision" and "≥ 20" in str(info.value)
-    Scene(**RATIO4, steps_per_collision=20.0)
+        Scene(**RATIO4, steps_per_collision=delta_min - 5)
+    assert info.value.key == "steps_per_collision" and f"≥ {delta_min:g}" in str(info.value)
     with pytest.raises(SceneError):
-        Scene(**RATIO4, large_diameter=D_L * 1.01)  # ratio above 4 is refused
+        Scene(**RATIO4, large_diameter=D_L * 1.01)
 
 
-def test_size_ratio_four_hopper_runs():
-    scene = Scene(**SMALL, **RATIO4, steps_per_collision=40.0)
+@pytest.mark.parametrize("integrator", ["gear4", "verlet"])
+def test_size_ratio_four_hopper_runs_at_the_smallest_accepted_step(integrator):
+    """Gear used to overlap at δ = 20, the old minimum (regression test for gap 1)."""
+    scene = _smallest_accepted(**SMALL, **RATIO4, integrator=integrator)
     r = Realization(scene, 1, packing_cache=False).run(1.0)
     assert_sound(r, scene)
-    assert r.status == "empty"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel gap: δ = 20, the smallest δ the Scene accepts at size ratio 4, is unstable in a "
-    "packing with Gear (overlap error while settling; Gear needs δ ≈ 40): the per-contact "
-    "check ignores that a grain has several contacts (docs/numerics.md, gap 1)"))
-def test_size_ratio_four_at_smallest_accepted_step():
-    scene = Scene(**SMALL, **RATIO4, steps_per_collision=20.0)
-    assert_sound(Realization(scene, 1, packing_cache=False).run(1.0), scene)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel gap: an arch resting higher than 2 d_l above the outlet (here a size-ratio-4 "
-    "packing in a 45° hopper) is reported as 'stalled' and never shaken, though 118 grains "
-    "sit above the opening (docs/numerics.md, gap 2)"))
 def test_stalled_means_nothing_is_left_above_the_opening():
-    scene = Scene(**SMALL, **RATIO4)
+    """Regression test for numerics gap 2, fixed in 3ca9104: this size-ratio-4 packing jams
+    under an arch 2 cm above the outlet, higher than the old 2 d_l search height, and was
+    reported "stalled" (never shaken) with 118 grains above the opening. (δ = 50 is now below
+    Gear's limit for this size ratio but ran stably; kept to reproduce the case.)"""
+    scene = Scene(**SMALL, **RATIO4, check_time_step=False)
     run = Realization(scene, 1, packing_cache=False)
     r = run.run(1.0)
+    assert_sound(r, scene)
     if r.status == "stalled":
         st = run._state
         n = int(st["ist"][L.S_N])
@@ -257,6 +271,8 @@ def test_stalled_means_nothing_is_left_above_the_opening():
         pos = st["x"][:n, 0][alive]
         above = (np.abs(pos[:, 0]) < 0.5 * scene.outlet_width) & (pos[:, 1] > 0)
         assert above.sum() == 0, f"{above.sum()} grains above the opening"
+    else:
+        assert r.n_jams >= 1  # the arch is now a jam, and shaken
 
 
 # --- geometry -----------------------------------------------------------------------------------
@@ -325,7 +341,7 @@ def test_hundred_thousand_grains_settle_stably_for_a_while():
 @pytest.mark.parametrize("changes", [{}, RATIO4, dict(restitution=1e-4, wall_restitution=1e-4),
                                      dict(collision_time=0.0, youngs_modulus=1e10)])
 def test_unsafe_step_is_refused_with_the_minimum_that_is_accepted(changes):
-    scene = Scene(**changes)
+    scene = Scene(**changes, check_time_step=False)
     delta_min = scene.contact_time / scene.max_stable_time_step()
     with pytest.raises(SceneError) as info:
         Scene(**changes, steps_per_collision=0.9 * delta_min)
@@ -333,6 +349,8 @@ def test_unsafe_step_is_refused_with_the_minimum_that_is_accepted(changes):
     suggested = math.ceil(delta_min)
     assert f"steps_per_collision ≥ {suggested}" in str(info.value)
     Scene(**changes, steps_per_collision=float(suggested))
+    # Beyond the limit on purpose (convergence studies): accepted with check_time_step off.
+    Scene(**changes, steps_per_collision=0.9 * delta_min, check_time_step=False)
 
 
 # --- initial overlaps and misplaced grains ----------------------------------------------------

@@ -17,7 +17,8 @@ def test_collision_errors_fall_at_least_first_order(integrator):
     """Restitution, contact time, rebound spin and tangential speed: from δ = 20 to δ = 200
     every error falls at least 5-fold (first order would give 10; the clipped force ends
     between two steps, which limits both integrators to first order in the restitution)."""
-    coarse = Scene(integrator=integrator, steps_per_collision=20.0)
+    # δ = 20 is beyond Gear's stability limit in packings, not in a binary collision.
+    coarse = Scene(integrator=integrator, steps_per_collision=20.0, check_time_step=False)
     fine = coarse.replace(steps_per_collision=200.0)
     a, b = normal_collision_error(coarse, phases=4), normal_collision_error(fine, phases=4)
     c, d = oblique_impact_error(coarse, phases=2), oblique_impact_error(fine, phases=2)
@@ -35,7 +36,8 @@ def test_collision_errors_fall_at_least_first_order(integrator):
 def test_energy_drift_of_elastic_packing_is_second_order(integrator):
     """e = 1, μ = 0 packing under gravity: the energy error falls at least as Δt^1.5 from
     δ = 20 to δ = 100 (measured p ≈ 2.5 Gear, 2.6 Verlet), and stays below 0.1 % at δ = 50."""
-    errors = {d: energy_drift_error(Scene(integrator=integrator, steps_per_collision=d),
+    errors = {d: energy_drift_error(Scene(integrator=integrator, steps_per_collision=d,
+                                          check_time_step=False),
                                     duration=0.1, samples=20)["energy_drift"]
               for d in (20.0, 50.0, 100.0)}
     assert observed_order(list(errors), list(errors.values())) > 1.5, errors
@@ -93,7 +95,9 @@ def test_converge_command_writes_table_figures_and_summary(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["deltas"] == [20.0, 50.0] and summary["seeds"] == 2
     table = (out / "table.md").read_text()
-    assert "reference" in table and "| verlet | 20 |" in table
+    assert "reference" in table and "| verlet | 50 |" in table
+    # δ = 20 is beyond Gear's stability limit: run anyway, and marked.
+    assert "| gear4 | 20* |" in table
     assert "wrote" in capsys.readouterr().out
 
 
