@@ -253,6 +253,22 @@ def goodness_of_fit(iv: Intervals, n_resamples: int = 499, rng=None):
     return observed_stat, (exceed + 1) / (n_resamples + 1)
 
 
+def _positive(iv: Intervals) -> Intervals:
+    """The intervals with zero-length survival times moved to half the smallest positive one.
+
+    A survival time of 0 (a jam that re-formed at once after a shake) has log t = −∞ and no
+    Weibull likelihood; it is only known to be shorter than the time resolution, so for the
+    Weibull fit alone it is placed at half the shortest positive interval observed.
+    """
+    zero = iv.observed <= 0
+    if not zero.any():
+        return iv
+    positive = np.concatenate([iv.observed[~zero], iv.censored[iv.censored > 0]])
+    floor = positive.min() / 2 if positive.size else 1.0
+    observed = np.where(zero, floor, iv.observed)
+    return Intervals(observed=observed, censored=iv.censored, flow_duration=iv.flow_duration)
+
+
 def weibull_test(iv: Intervals):
     """Likelihood-ratio test of Weibull (shape c free) against exponential (c = 1).
 
@@ -267,6 +283,7 @@ def weibull_test(iv: Intervals):
     n = iv.observed.size
     if n < 2:
         return np.nan, np.nan, np.nan, np.nan
+    iv = _positive(iv)
     censored_data = stats.CensoredData(uncensored=iv.observed, right=iv.censored)
     import warnings
 
@@ -279,8 +296,10 @@ def weibull_test(iv: Intervals):
             return np.nan, np.nan, np.nan, np.nan
     loglik_w = (stats.weibull_min.logpdf(iv.observed, shape, scale=scale).sum()
                 + stats.weibull_min.logsf(iv.censored, shape, scale=scale).sum())
-    tau = iv.exposure / n
-    loglik_e = -n * np.log(tau) - iv.exposure / tau
+    # The exponential likelihood on the same (shifted) intervals, so that the two compare.
+    shifted = iv.exposure
+    tau = shifted / n
+    loglik_e = -n * np.log(tau) - shifted / tau
     lr = max(2.0 * (loglik_w - loglik_e), 0.0)
     return float(shape), float(scale), float(lr), float(stats.chi2.sf(lr, 1))
 
@@ -303,6 +322,7 @@ def weibull_shape_interval(iv: Intervals, confidence: float = 0.95):
     n = iv.observed.size
     if n < 2:
         return np.nan, np.nan
+    iv = _positive(iv)
     times = np.concatenate([iv.observed, iv.censored])
     log_obs = np.log(iv.observed).sum()
     # Work with s = t/max(t) so that s^c neither overflows nor underflows; in these units

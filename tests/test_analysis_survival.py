@@ -191,3 +191,17 @@ def test_weibull_shape_interval_covers_truth_with_censoring():
         covered += low <= 0.7 <= high
     low_band, high_band = _band(0.95, n_draws)
     assert low_band <= covered / n_draws <= high_band
+
+
+def test_zero_length_survival_time_is_handled():
+    # Real campaigns record 0 when a jam re-forms at once after a shake (seen in the demo).
+    import warnings
+
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=3,
+                                 seed=6)
+    ds["survival_time"][0] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = survival.fit(ds, n_resamples=19)
+    assert np.isfinite(float(result["weibull_shape"][0]))
+    assert np.isfinite(float(result["weibull_shape_low"][0]))
