@@ -463,12 +463,14 @@ def plot(rows, out: Path) -> None:
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-            ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             if noisy:
                 lo = min(min(r["noise"] for r in noisy), min(
                     [r["error"] for r in noisy if np.isfinite(r["error"]) and r["error"] > 0]
                     or [1.0]))
                 ax.set_ylim(bottom=0.3 * lo)
+            lo, hi = ax.get_ylim()
+            if hi / lo > 10:  # a decade or more has labelled major ticks; otherwise keep minors
+                ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel("wall time (s)" if xname == "wall_time" else "δ = τ_c/Δt")
             ax.set_ylabel("relative error")
             ax.set_title(f"{problem}:\n{quantity}", fontsize=9)
