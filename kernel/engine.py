@@ -222,9 +222,12 @@ def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f,
             fs[L.F_SHAKING_TIME] += t - fs[L.F_SHAKE_START]
             ist[L.S_PHASE] = L.CHECKING
             fs[L.F_CHECK_START] = t
+            ist[L.S_HOPPER_AT_CHECK] = in_hopper
     else:  # CHECKING: did the shake restart the flow?
+        # Restarted means a grain passed the outlet after the shake; grains the shake shook
+        # loose may still be falling through the region below it and do not count.
         k = ist[L.S_N_JAMS] - 1
-        if region_count > 0:
+        if in_hopper < ist[L.S_HOPPER_AT_CHECK]:
             jam_i[k, 0] = ist[L.S_SHAKES_THIS]
             ist[L.S_PHASE] = L.FLOWING
             fs[L.F_FLOW_START] = fs[L.F_CHECK_START]

@@ -101,7 +101,8 @@ S_NEED_REBUILD = 13
 S_N_WALLS = 14
 S_N_WINDOWS = 15
 S_N_EXITED = 16
-N_IST = 17
+S_HOPPER_AT_CHECK = 17  # grains in the hopper when the post-shake check began
+N_IST = 18
 
 # monitor phases
 FLOWING = 0
