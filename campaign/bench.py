@@ -70,6 +70,17 @@ def measure(grid: Path, work: Path, ranks: int) -> dict:
     compute = sum(r["compute_time"] for r in rows)
     io = sum(r["io_time"] for r in rows)
     service = sum(r["service_time"] for r in rows)
+    # Rank time outside tasks: waiting for the next task (gaps) and idle at the start/end.
+    start, end = min(r["started"] for r in rows), max(r["finished"] for r in rows)
+    gaps = edges = 0.0
+    for rank in range(ranks):
+        mine = sorted((r for r in rows if r["rank"] == rank), key=lambda r: r["started"])
+        if not mine:
+            edges += end - start
+            continue
+        edges += (mine[0]["started"] - start) + (end - mine[-1]["finished"])
+        gaps += sum(b["started"] - a["finished"] for a, b in zip(mine, mine[1:]))
+    in_task = ranks * span - compute - io - service - gaps - edges
     return {
         "ranks": ranks,
         "realizations": n,
@@ -81,6 +92,9 @@ def measure(grid: Path, work: Path, ranks: int) -> dict:
         "per_realization_io_s": io / n,
         "per_realization_service_s": service / n,
         "per_realization_other_s": (ranks * span - compute - io - service) / n,
+        "per_realization_wait_s": gaps / n,
+        "per_realization_start_end_idle_s": edges / n,
+        "per_realization_python_s": in_task / n,
         "ranks_used": sorted({r["rank"] for r in rows}),
         "load_average": os.getloadavg()[0],
     }
@@ -166,8 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         print("  ".join(cells))
     print("(per realization, seconds of rank time: kernel = inside Realization.advance; I/O = "
           "task file + checkpoints; service = rank 0 answering other ranks; other = the rest "
-          "of the span's rank time: scheduling latency, Python around the kernel, ranks idle "
-          "at the end)")
+          "of the span's rank time, split below)")
+    for r in rows:
+        print(f"  {r['ranks']} rank(s): other = {r['per_realization_wait_s']:.3f} s waiting for "
+              f"the next task + {r['per_realization_start_end_idle_s']:.3f} s idle at the start "
+              f"and end of the campaign + {r['per_realization_python_s']:.3f} s Python around "
+              "the kernel")
     for ind in independent:
         mpi = next(r for r in rows if r["ranks"] == ind["copies"])
         ind["efficiency"] = ind["realizations_per_hour"] / (ind["copies"] * base)

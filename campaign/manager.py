@@ -46,6 +46,14 @@ class Manager:
     def run(self) -> None:
         """Rank 0's work: compute tasks while servicing, then wait for the other ranks."""
         self.save(force=True)
+        # Hand the other ranks their first tasks before rank 0 starts its own: its first chunk
+        # also loads the compiled kernels, and a worker must not wait that long.
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and self.queue and not self.shutting_down and any(
+                rank in self.active and rank not in self.running
+                for rank in range(1, self.comm.size)):
+            self.service()
+            time.sleep(0.0005)
         while True:
             self.service()
             task = self.allocate(0)
