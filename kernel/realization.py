@@ -49,9 +49,9 @@ class KernelError(RuntimeError):
 
 _FIXES = {
     "non-finite": "raise steps_per_collision (smaller Δt) or check the material parameters",
-    "overlap": "raise steps_per_collision or collision_time (softer grains overlap more only "
-               "if Δt resolves the contact), or raise overlap_limit if large overlaps are "
-               "intended",
+    "overlap": "if the grains are meant to be this soft, raise overlap_limit; otherwise make "
+               "them stiffer (smaller collision_time or, with collision_time = 0, larger "
+               "youngs_modulus) or resolve the contacts better (larger steps_per_collision)",
     "escape": "check that the outlet and walls hold the grains (wall_particle_spacing ≤ 1 "
               "keeps the walls closed) and raise steps_per_collision",
     "buffer-overflow": "grains have collapsed into each other: raise steps_per_collision",
@@ -86,6 +86,8 @@ class RunResult:
     settle_wall_time: float
     grain_steps_per_second: float
     max_overlap_fraction: float
+    neighbour_rebuilds: int
+    settle_residual_speed: float
     time_step: float
     hertz_collision_time: float
     fields: dict | None
@@ -181,6 +183,7 @@ class Realization:
         self.wall_time = 0.0
         self.status = "running"
         self.packing_from_cache = False
+        self.settle_residual_speed = math.nan
         self._packing_fraction = math.nan
 
     # --- progress ---------------------------------------------------------------------------
@@ -245,6 +248,7 @@ class Realization:
             if st is not None:
                 self._state = st
                 self.settle_time = float(attrs["settle_time"])
+                self.settle_residual_speed = float(attrs.get("settle_residual_speed", math.nan))
                 self.packing_from_cache = True
                 self._open()
                 return
@@ -274,14 +278,18 @@ class Realization:
             speed = np.sqrt((st["x"][:n, 1] ** 2).sum(axis=1)).max() / dt if n else 0.0
             if self.settle_time >= min_settle and speed < self.scene.settle_speed:
                 self.settle_wall_time += time.perf_counter() - start_wall
+                self.settle_residual_speed = float(speed)
                 self._finish_settling()
                 return
             if self.settle_time > self.scene.max_settle_time:
+                self.settle_wall_time += time.perf_counter() - start_wall
                 raise KernelError(
                     "settling",
                     f"{self._name()}: the packing did not come to rest within max_settle_time = "
                     f"{self.scene.max_settle_time} s (fastest grain {speed:.3g} m/s, "
-                    f"settle_speed = {self.scene.settle_speed} m/s); raise max_settle_time or "
+                    f"settle_speed = {self.scene.settle_speed} m/s); if grains still jitter "
+                    f"that fast the time step is too coarse for the packing: raise "
+                    f"steps_per_collision; if they are slowly creeping, raise max_settle_time or "
                     f"settle_speed")
         self.settle_wall_time += time.perf_counter() - start_wall
 
@@ -290,6 +298,7 @@ class Realization:
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             S.save(self._state, cached, {"settle_time": self.settle_time,
+                                         "settle_residual_speed": self.settle_residual_speed,
                                          "scene": json.dumps(self.scene.to_dict()),
                                          "seed": self.seed})
         self._open()
@@ -391,7 +400,9 @@ class Realization:
             n_steps=n_steps, grain_steps=grain_steps, wall_time=self.wall_time,
             settle_wall_time=self.settle_wall_time,
             grain_steps_per_second=grain_steps / self.wall_time if self.wall_time > 0 else math.nan,
-            max_overlap_fraction=float(fs[L.F_MAX_OVERLAP]), time_step=scene.time_step,
+            max_overlap_fraction=float(fs[L.F_MAX_OVERLAP]),
+            neighbour_rebuilds=int(ist[L.S_REBUILDS]),
+            settle_residual_speed=self.settle_residual_speed, time_step=scene.time_step,
             hertz_collision_time=scene.hertz_collision_time,
             fields=self._fields() if scene.fields else None,
         )
@@ -424,6 +435,7 @@ class Realization:
             "status": self.status, "settle_time": self.settle_time,
             "settle_wall_time": self.settle_wall_time, "wall_time": self.wall_time,
             "packing_fraction": self._packing_fraction,
+            "settle_residual_speed": self.settle_residual_speed,
             "packing_from_cache": self.packing_from_cache,
             "cache_dir": "" if self._cache_dir is None else str(self._cache_dir),
         })
@@ -441,6 +453,7 @@ class Realization:
         run.settle_wall_time = float(attrs["settle_wall_time"])
         run.wall_time = float(attrs["wall_time"])
         run._packing_fraction = float(attrs["packing_fraction"])
+        run.settle_residual_speed = float(attrs["settle_residual_speed"])
         run.packing_from_cache = bool(attrs["packing_from_cache"])
         return run
 

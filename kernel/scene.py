@@ -37,11 +37,12 @@ SHAKE_DIRECTIONS = ("vertical", "horizontal")
 # stability bounds (ω Δt = 2 for undamped Verlet) because a grain in a packing has several
 # contacts at once, and they were calibrated on hopper packings (docs/numerics.md): with the
 # default materials Gear failed at δ = 20 for one seed in six (γΔt = 0.10) and at δ = 10, Verlet
-# never settled at δ = 10 (ωΔt = 0.62, γΔt = 0.21); Gear at e = 0.05, δ = 50 (γΔt = 0.18) and
+# never settled at δ = 10 or 13 (ωΔt = 0.48) but did at δ = 20 (0.31), nor at e = 0.05 below
+# δ = 40 (γΔt = 0.15); Gear at e = 0.05, δ = 50 (γΔt = 0.18) and
 # Verlet at e = 1e-3, δ = 50 (γΔt = 0.41) were unstable; Gear ran a size ratio of 4 from δ ≈ 40
 # (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit is set below the δ = 20
 # failure (ωΔt = 0.31), conservative for large size ratios.
-STABILITY_LIMITS = {"gear4": (0.3, 0.1), "verlet": (0.5, 0.2)}
+STABILITY_LIMITS = {"gear4": (0.3, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
 

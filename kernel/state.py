@@ -219,6 +219,7 @@ def open_outlet(st: State, scene: Scene) -> None:
     ist, fs = st["ist"], st["fs"]
     ist[L.S_STEP] = 0
     ist[L.S_GRAIN_STEPS] = 0
+    ist[L.S_REBUILDS] = 0
     ist[L.S_NEED_REBUILD] = 1
     ist[L.S_N_WALLS] = len(st["wall_base"])
     ist[L.S_PHASE] = L.FLOWING

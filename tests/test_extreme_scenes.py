@@ -129,7 +129,7 @@ def _binary_restitution(scene, wall, speed=0.3, gap=0.001):
     return (v[0, 1] if wall else v[1, 0] - v[0, 0]) / speed
 
 
-@pytest.mark.parametrize("integrator,delta", [("gear4", 200.0), ("verlet", 100.0)])
+@pytest.mark.parametrize("integrator,delta", [("gear4", 200.0), ("verlet", 130.0)])
 def test_strongly_damped_hopper_runs_at_fine_step(integrator, delta):
     scene = Scene(**SMALL, restitution=1e-4, wall_restitution=1e-4, integrator=integrator,
                   steps_per_collision=delta)
@@ -190,11 +190,9 @@ def test_default_materials_settle_at_gears_smallest_accepted_step(seed):
     assert_sound(Realization(scene, seed, packing_cache=False).run(1.0), scene)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel gap 1, still open for Verlet (docs/numerics.md): at the smallest δ the Scene "
-    "accepts with Verlet (13 for the default materials, 30 at e = 0.05) the packing never "
-    "settles (grains keep jittering; 3/3 seeds); the Verlet limits (ωΔt ≤ 0.5, γΔt ≤ 0.2) are "
-    "too loose: the same hopper settles at δ = 20 (6/6 seeds)"))
+# Regression for numerics gap 1 with Verlet (docs/numerics.md): at the smallest δ the Scene
+# accepted with the first Verlet limits (ωΔt ≤ 0.5, γΔt ≤ 0.2: δ = 13 for the default
+# materials, 30 at e = 0.05) the packing never settled; the limits are now 0.32 and 0.15.
 @pytest.mark.parametrize("case", ["default materials, 300 grains", "e = 0.05, 150 grains"])
 def test_verlet_settles_at_its_smallest_accepted_step(case):
     from kernel.converge import HOPPER
