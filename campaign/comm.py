@@ -84,6 +84,9 @@ class SerialComm:
     def library_version(self) -> str:
         return mpi_library_version()
 
+    def abort(self, code: int) -> None:
+        raise SystemExit(code)
+
 
 class MPIComm:
     """The few operations the scheduler needs, on COMM_WORLD."""
@@ -133,6 +136,11 @@ class MPIComm:
 
     def library_version(self) -> str:
         return self.MPI.Get_library_version().strip().splitlines()[0]
+
+    def abort(self, code: int) -> None:
+        """Stop every rank now (an unexpected error on one rank must not leave the others
+        waiting for it)."""
+        self.comm.Abort(code)
 
 
 def mpi_library_version() -> str:

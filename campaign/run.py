@@ -50,6 +50,23 @@ def run_campaign(options: RunOptions) -> int:
         stop.restore()
 
 
+def _guarded(comm, body):
+    """Run ``body()``; on an unexpected exception print it and abort every rank (a bug on one
+    rank must not leave the others waiting for its messages)."""
+    try:
+        return body()
+    except Exception:
+        import traceback
+
+        traceback.print_exc()
+        print(f"campaign: rank {comm.rank}: unexpected error; aborting all ranks (finished "
+              "realizations are safe on disk; rerun to resume)", file=sys.stderr)
+        sys.stderr.flush()
+        if comm.size > 1:
+            comm.abort(EXIT_FAILED)
+        raise
+
+
 def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
     from campaign.comm import MPIUnavailable, world
 
@@ -83,7 +100,7 @@ def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
             return EXIT_USAGE
         from campaign.worker import worker_loop
 
-        worker_loop(comm, store, settings, stop, packing_cache=cache)
+        _guarded(comm, lambda: worker_loop(comm, store, settings, stop, packing_cache=cache))
         # An interrupted rank says so itself: under a signal, Hydra's mpiexec may report the
         # status of whichever rank exits first rather than the highest.
         return EXIT_INCOMPLETE if stop else EXIT_OK
@@ -100,7 +117,8 @@ def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
     for note in notes:
         print(f"campaign: {note}")
     try:
-        return _manage(grid, store, history, queue, options, comm, stop, cache)
+        return _guarded(comm, lambda: _manage(grid, store, history, queue, options, comm, stop,
+                                              cache))
     finally:
         if lock is not None:
             lock.close()
