@@ -183,3 +183,17 @@ def test_plan_prints_tasks_and_core_hours(tmp_path, capsys):
     bad.write_text(GOOD.replace("seed = 20131205", "seed = \"x\""))
     assert main(["plan", str(bad)]) == 2
     assert "seed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_malformed_grid_exits_2_before_creating_anything(tmp_path, capsys, case):
+    from campaign.cli import main
+
+    text, key, _, _ = BAD[case]
+    path = tmp_path / "g.toml"
+    path.write_text(text)
+    output = tmp_path / "out"
+    assert main([str(path), "--output", str(output)]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and (key is None or key.split(".")[-1] in err), err
+    assert not output.exists()
