@@ -264,3 +264,46 @@ def test_importing_campaign_compiles_nothing():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_rank_0_memory_does_not_grow_with_finished_realizations(tmp_path):
+    """The manager keeps status only: Python memory after each recorded realization stays
+    flat (results, ~4 KB each here, go to their files)."""
+    import gc
+    import tracemalloc
+
+    from campaign.comm import SerialComm
+    from campaign.manager import Manager
+    from campaign.worker import StopFlag
+
+    text = GRID.replace("realizations = 2", "realizations = 16").replace(
+        "n_grains = 80", "n_grains = 150").replace("max_time = 3.0", "max_time = 0.6")
+    grid = parse_grid(text.replace("outlet_width = [0.024, 0.027]", "outlet_width = [0.03]"),
+                      tmp_path / "g.toml")
+    store = Store(tmp_path / "out")
+    store.create()
+    tasks = grid.tasks()
+    history = History.from_tasks(tasks)
+    progress = Progress("mem", len(tasks), 1.0, stream=io.StringIO(), tty=False)
+    manager = Manager(SerialComm(), history, tasks, store, grid.settings, progress, StopFlag(),
+                      packing_cache=False)
+    sizes = []
+    record = manager.record
+
+    def measured(report):
+        record(report)
+        gc.collect()
+        sizes.append(tracemalloc.get_traced_memory()[0])
+
+    manager.record = measured
+    tracemalloc.start()
+    try:
+        manager.run()
+    finally:
+        tracemalloc.stop()
+    assert history.counts()["done"] == 16
+    result_bytes = sum(np.asarray(v).nbytes for v in store.read_task(tasks[0].task_id)
+                       .result.values() if isinstance(v, np.ndarray))
+    assert result_bytes > 3000
+    growth = (sizes[-1] - sizes[4]) / (len(sizes) - 5)
+    assert growth < 0.25 * result_bytes, (growth, result_bytes, sizes)
