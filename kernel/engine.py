@@ -271,28 +271,39 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     fnx = iprm[L.I_FIELD_NX]
     fny = iprm[L.I_FIELD_NY]
 
+    # The predictor of the next step is fused into the corrector loop of this one (one pass
+    # over the grains instead of two); ``predicted`` says the grains are already predicted. At
+    # the end of a chunk the state is always corrected, so chunking never changes a result.
+    predicted = False
+    moved2 = 0.0
     while ist[L.S_STEP] < step_stop:
-        # Room for one more log entry of each kind, asked for before the state changes.
+        # Room in every log: one entry per step at most, asked for before the state changes.
+        # Fusing is allowed only with room for the next step as well.
+        free = 3
         if not lid:
-            if (ist[L.S_N_JAMS] >= jam_f.shape[0] or ist[L.S_N_SHAKES] >= shake_log.shape[0]
-                    or ist[L.S_N_SAMPLES] >= samples.shape[0]):
+            free = min(jam_f.shape[0] - ist[L.S_N_JAMS], shake_log.shape[0] - ist[L.S_N_SHAKES],
+                       samples.shape[0] - ist[L.S_N_SAMPLES])
+            if free < 1:
                 return L.ERR_LOG_OVERFLOW
+        fuse = free >= 2 and ist[L.S_STEP] + 1 < step_stop
         t = (ist[L.S_STEP] + 1) * dt
         _wall_motion(prm, iprm, fs, ist, t)
 
         n = ist[L.S_N]
-        moved2 = 0.0
-        for i in range(n):
-            if alive[i]:
-                if gear:
-                    gear_predict(x, phi, i)
-                else:
-                    verlet_predict(x, phi, i)
-                ddx = x[i, 0, 0] - x_build[i, 0]
-                ddy = x[i, 0, 1] - x_build[i, 1]
-                d2 = ddx * ddx + ddy * ddy
-                if d2 > moved2:
-                    moved2 = d2
+        if not predicted:
+            moved2 = 0.0
+            for i in range(n):
+                if alive[i]:
+                    if gear:
+                        gear_predict(x, phi, i)
+                    else:
+                        verlet_predict(x, phi, i)
+                    ddx = x[i, 0, 0] - x_build[i, 0]
+                    ddy = x[i, 0, 1] - x_build[i, 1]
+                    d2 = ddx * ddx + ddy * ddy
+                    if d2 > moved2:
+                        moved2 = d2
+        predicted = False
         wall_shift = math.hypot(fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X],
                                 fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y])
         # A pair can come into contact only after the two together have moved a full skin.
@@ -310,6 +321,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         above_count = 0
         in_hopper = 0
         n_alive = 0
+        next_moved2 = 0.0
         disp_x = fs[L.F_DISP_X]
         disp_y = fs[L.F_DISP_Y]
         for i in range(n):
@@ -365,9 +377,22 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     field_acc[c, 2] += vx
                     field_acc[c, 3] += vy
                     field_acc[c, 4] += normal_load[i] / (mass[i] * gravity)
+            if fuse:
+                if gear:
+                    gear_predict(x, phi, i)
+                else:
+                    verlet_predict(x, phi, i)
+                ddx = x[i, 0, 0] - x_build[i, 0]
+                ddy = x[i, 0, 1] - x_build[i, 1]
+                d2 = ddx * ddx + ddy * ddy
+                if d2 > next_moved2:
+                    next_moved2 = d2
 
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
+        if fuse:
+            predicted = True
+            moved2 = next_moved2
         ist[L.S_GRAIN_STEPS] += n_alive
         if lid:
             continue
