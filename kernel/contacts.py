@@ -18,7 +18,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mbar,
                   kn, kt, gamma_n, mu, xi_x, xi_y, dt, friction, history, damped):
     """Force on disk i from disk j, which overlap (|r_i − r_j| < r_i + r_j; the caller checks).

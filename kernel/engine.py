@@ -26,7 +26,7 @@ PARK_X = 1.0e3
 stale list entries can never overlap; they are dropped at the next list rebuild."""
 
 
-@njit(cache=True, fastmath={"contract", "arcp", "nsz"})
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     """Contact forces and torques on every grain. Returns RUNNING or ERR_OVERLAP."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
@@ -170,7 +170,7 @@ def _wall_motion(prm, iprm, fs, ist, t):
         fs[L.F_WVEL_Y] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _close_field_window(field_acc, field_stats, ist):
     """Fold one window's cell averages into the running mean and variance sums."""
     for c in range(field_acc.shape[0]):
@@ -186,7 +186,7 @@ def _close_field_window(field_acc, field_stats, ist):
     ist[L.S_N_WINDOWS] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f, jam_i,
              shake_log):
     """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status."""
@@ -243,7 +243,7 @@ def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f,
     return L.RUNNING
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop):
     """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains

@@ -15,7 +15,7 @@ from numba import njit
 from . import layout as L
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
     """Sort the wall particles (hopper frame, [n_wall, 2], m) into the wall cell grid."""
     ncx = iprm[L.I_WNCX]
@@ -37,13 +37,13 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
         fill[cell[w]] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _permute_rows(a, perm, n):
     tmp = a[perm[:n]].copy()
     a[:n] = tmp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _find(start, partner, row, target):
     for k in range(start[row], start[row + 1]):
         if partner[k] == target:
@@ -51,7 +51,7 @@ def _find(start, partner, row, target):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
     """Compact, sort and re-list. Returns a status (RUNNING, or ERR_PAIR_OVERFLOW)."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
