@@ -8,6 +8,7 @@
     campaign gather OUTPUT
     campaign report OUTPUT
     campaign bench [ARGS...]              the kernel benchmark (kernel.bench), arguments as is
+    campaign converge [ARGS...]           error against run time (kernel.converge), as is
     campaign bench-ensemble [--realizations N] [--ranks 1 2] ...
     campaign warm                         compile (or load) the kernels into Numba's cache
 
@@ -21,18 +22,19 @@ import argparse
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "warm", "run")
+SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "converge", "warm",
+               "run")
+# Subcommands that hand their arguments to a kernel module's main() untouched.
+PASS_THROUGH = {"bench": "kernel.bench", "converge": "kernel.converge"}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "bench":
-        try:
-            from kernel.bench import main as kernel_bench
-        except ImportError as exc:
-            print(f"campaign bench: kernel.bench is not available ({exc})", file=sys.stderr)
-            return 2
-        return int(kernel_bench(argv[1:]) or 0)
+    if argv and argv[0] in PASS_THROUGH:
+        import importlib
+
+        module = importlib.import_module(PASS_THROUGH[argv[0]])
+        return int(module.main(argv[1:]) or 0)
     if not argv or argv[0] in ("-h", "--help"):
         _run_parser().print_help()
         print("\nother commands: " + ", ".join(f"campaign {c}" for c in SUBCOMMANDS[:-1]))
