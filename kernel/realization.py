@@ -132,8 +132,9 @@ def default_cache_dir() -> Path:
     return Path.home() / ".cache" / "hopperflow" / "packings"
 
 
-MEASURED_RATE = 1.0e7
-"""Kernel speed on one core of the development machines, grain-steps/s (BENCHMARKS.md), used
+MEASURED_RATE = 1.4e7
+"""Kernel speed on one core of the development machines (default scene, Gear, dense discharge),
+grain-steps/s (BENCHMARKS.md), used
 for cost estimates."""
 
 
