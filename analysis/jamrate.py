@@ -91,7 +91,7 @@ def fit(ds: xr.Dataset, axis: str = "time", n_bins: int = 5, confidence: float =
             continue
         per["constant_rate"][i] = n_total / weights.sum()
         bins = int(np.clip(n_total // 5, 2, n_bins))
-        edges = _equal_exposure_edges(values, weights, bins)
+        edges = _equal_exposure_edges(values, weights, bins, axis)
         counts = np.histogram(jam_values, edges)[0].astype(float)
         exposure = np.histogram(values, edges, weights=weights)[0]
         centre = (np.histogram(values, edges, weights=weights * values)[0]
@@ -188,14 +188,18 @@ def _exposure_samples(ds, tasks, axis):
     return cat(values), cat(weights), cat(jam_values)
 
 
-def _equal_exposure_edges(values, weights, bins):
+def _equal_exposure_edges(values, weights, bins, axis):
     order = np.argsort(values)
     v, w = values[order], weights[order]
     cumulative = np.cumsum(w) / w.sum()
     inner = np.interp(np.arange(1, bins) / bins, cumulative, v)
     span = v[-1] - v[0]
-    pad = 1e-9 * (span if span > 0 else 1.0) + 0.5
-    # Widen the outer edges so that jams at the extremes (e.g. N at a jam) fall inside.
+    # Widen the outer edges so that jams at the extremes (e.g. N at a jam) fall inside: by half
+    # a grain on the grains axis, by 1 % of the span (one N(t) sample at most) on the time axis.
+    if axis == "grains":
+        pad = 0.5
+    else:
+        pad = 0.01 * span if span > 0 else 1e-9
     return np.concatenate([[v[0] - pad], inner, [v[-1] + pad]])
 
 

@@ -33,7 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in PASS_THROUGH:
         import importlib
 
-        module = importlib.import_module(PASS_THROUGH[argv[0]])
+        try:
+            module = importlib.import_module(PASS_THROUGH[argv[0]])
+        except ImportError as exc:
+            print(f"campaign {argv[0]}: {PASS_THROUGH[argv[0]]} is not available ({exc})",
+                  file=sys.stderr)
+            return 2
         return int(module.main(argv[1:]) or 0)
     if not argv or argv[0] in ("-h", "--help"):
         _run_parser().print_help()

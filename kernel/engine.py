@@ -187,7 +187,7 @@ def _close_field_window(field_acc, field_stats, ist):
 
 
 @njit(cache=True, error_model="numpy")
-def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f, jam_i,
+def _monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs, ist, jam_f, jam_i,
              shake_log):
     """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status."""
     if region_count > 0:
@@ -207,7 +207,7 @@ def _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist, jam_f,
             jam_f[k, 1] = t
             jam_f[k, 2] = jam_start - fs[L.F_FLOW_START]
             jam_i[k, 0] = 0
-            jam_i[k, 1] = in_hopper
+            jam_i[k, 1] = n_alive
             ist[L.S_N_JAMS] = k + 1
             fs[L.F_FINAL_FLOW] = 0.0
             if iprm[L.I_SHAKING] == 0:
@@ -272,8 +272,10 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     fny = iprm[L.I_FIELD_NY]
 
     # The predictor of the next step is fused into the corrector loop of this one (one pass
-    # over the grains instead of two); ``predicted`` says the grains are already predicted. At
-    # the end of a chunk the state is always corrected, so chunking never changes a result.
+    # over the grains instead of two); ``predicted`` says the grains are already predicted. A
+    # chunk that reaches step_stop ends corrected, so chunking never changes a result; a run
+    # that ends (empty, jammed, stalled, unjammable) or fails mid-chunk is left predicted one
+    # step ahead, which nothing reads (results come from the logs, not the final positions).
     predicted = False
     moved2 = 0.0
     while ist[L.S_STEP] < step_stop:
@@ -410,8 +412,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             fs[L.F_END_TIME] = t
             return L.EMPTY
         if monitor:
-            status = _monitor(t, region_count, above_count, in_hopper, prm, iprm, fs, ist,
-                              jam_f, jam_i, shake_log)
+            status = _monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
+                              ist, jam_f, jam_i, shake_log)
             if status != L.RUNNING:
                 fs[L.F_END_TIME] = t
                 return status

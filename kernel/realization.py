@@ -54,7 +54,9 @@ _FIXES = {
                "youngs_modulus) or resolve the contacts better (larger steps_per_collision)",
     "escape": "check that the outlet and walls hold the grains (wall_particle_spacing ≤ 1 "
               "keeps the walls closed) and raise steps_per_collision",
-    "buffer-overflow": "grains have collapsed into each other: raise steps_per_collision",
+    "buffer-overflow": "the neighbour lists overflowed (more than 8 partners per grain): grains "
+                       "have collapsed into each other, raise steps_per_collision, or lower "
+                       "neighbour_skin",
 }
 
 
@@ -324,7 +326,10 @@ class Realization:
         elif st["ist"][L.S_STEP] >= max_steps:
             fs = st["fs"]
             if st["ist"][L.S_PHASE] == L.FLOWING:
-                fs[L.F_FINAL_FLOW] = self.time - fs[L.F_FLOW_START]
+                # The flow is known to have lasted until a grain was last below the outlet
+                # (the region may have been empty since, with a jam forming).
+                end = fs[L.F_LAST_OCCUPIED] if self.scene.jam_detection else self.time
+                fs[L.F_FINAL_FLOW] = max(end, fs[L.F_FLOW_START]) - fs[L.F_FLOW_START]
             else:
                 fs[L.F_FINAL_FLOW] = 0.0
             fs[L.F_END_TIME] = self.time

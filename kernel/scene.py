@@ -285,14 +285,11 @@ class Scene:
             gamma = self.wall_normal_damping if wall else self.normal_damping
             mu = self.wall_friction if wall else self.friction
             omega_t = math.sqrt(kt / m_tangential) if (kt > 0 and mu > 0) else 0.0
-            # The tangential dashpot −γ_t m̄ v_t acts on the tangential effective mass.
-            gamma_t = (gamma / 2.0) * mbar / m_tangential if mu > 0 else 0.0
             kinds[name] = {
                 "reduced_mass": mbar,
                 "omega_normal": math.sqrt(kn / mbar),
                 "omega_tangential": omega_t,
                 "damping_normal": gamma,
-                "damping_tangential": gamma_t,
             }
         return kinds
 
@@ -414,6 +411,9 @@ def _validate(s: Scene) -> None:
     _require(s.shake_amplitude >= 0.0, "shake_amplitude",
              f"must be >= 0, got {s.shake_amplitude!r}")
     _require(s.max_shakes >= 1, "max_shakes", f"must be at least 1, got {s.max_shakes!r}")
+    _require(s.neighbour_skin <= 1.0, "neighbour_skin",
+             f"must be at most 1 small diameter (the neighbour lists hold 8 partners per grain), "
+             f"got {s.neighbour_skin!r}")
     _require(s.overlap_limit < 1.0, "overlap_limit",
              f"must be < 1 (a fraction of the smaller diameter), got {s.overlap_limit!r}")
     _require(s.field_cell_size >= 0.0, "field_cell_size",

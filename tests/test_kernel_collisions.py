@@ -110,30 +110,54 @@ def test_oblique_sliding_impact_matches_coulomb_impulse(integrator):
     assert system.spin[0] == pytest.approx(theory["spin"], rel=0.01)
 
 
+def _run_through_collision(system, reach_of, max_time=0.05):
+    """Step until a contact has formed and ended again (all pairs apart); return whether one
+    happened."""
+    touched = False
+    for _ in range(int(max_time / system.scene.time_step / 10)):
+        system.step(10)
+        gap = reach_of(system.position)
+        if gap < 0:
+            touched = True
+        elif touched:
+            system.step(10)
+            return True
+    return False
+
+
 @pytest.mark.parametrize("model", ["static", "kinetic"])
 def test_oblique_impacts_never_gain_energy(model):
-    """At every incidence angle the kinetic energy (with spin) after impact is at most that
-    before it, for grain–grain and grain–wall impacts. Dissipative contacts (e < 1): no gain
-    at all (1e-9 relative, round-off). Elastic ones (e = 1): the gain stays below 1e-3, the
-    discretisation error of an undamped contact resolved by 50 steps."""
+    """At every incidence angle from 5° to 85° the kinetic energy (with spin) after a complete
+    impact is at most that before it, for grain–wall and off-centre grain–grain impacts; each
+    case asserts that the impact did happen. Dissipative contacts (e < 1): no gain at all (1e-9
+    relative, round-off). Elastic ones (e = 1): the gain stays below 1e-3, the discretisation
+    error of an undamped contact resolved by 50 steps."""
     walls, wall_d = _flat_wall()
+    r_l, r_s = 0.5 * D_L, 0.5 * D_S
     for angle in np.linspace(5, 85, 9):
+        a = math.radians(angle)
         for restitution in (0.5, 1.0):
+            slack = 1e-9 if restitution < 1 else 1e-3
             scene = Scene(friction_model=model, friction=0.8, wall_friction=0.8,
                           restitution=restitution, wall_restitution=restitution,
                           wall_particle_diameter=wall_d)
+            # Grain–wall: incidence angle a from the wall's normal, starting 0.2 mm above it.
             speed = 0.4
-            a = math.radians(angle)
-            vel = [[speed * math.sin(a), -speed * math.cos(a)]]
-            start = [[-0.002, 0.5 * D_L + 0.001]]
-            system = System(scene, start, vel, [D_L], wall_position=walls, gravity=0.0)
+            system = System(scene, [[0.0, r_l + 0.0002]],
+                            [[speed * math.sin(a), -speed * math.cos(a)]], [D_L],
+                            wall_position=walls, gravity=0.0)
             before = system.kinetic_energy()
-            system.step(int(0.006 / scene.time_step))
-            slack = 1e-9 if restitution < 1 else 1e-3
+            assert _run_through_collision(system, lambda p: p[0, 1] - r_l), (angle, "wall")
             assert system.kinetic_energy() <= before * (1 + slack), (angle, restitution)
-            # grain–grain, off-centre
-            pos = [[0.0, 0.0], [D_L * math.sin(a) + 0.0005, -D_L * math.cos(a) - 0.0005]]
-            system = System(scene, pos, [[0.0, -0.2], [0.0, 0.2]], [D_L, D_S], gravity=0.0)
+            # Grain–grain: a large grain moving up hits a small one at rest with impact
+            # parameter b = (r_l + r_s) sin a.
+            reach = r_l + r_s
+            b = reach * math.sin(a)
+            target = [b, math.sqrt(reach**2 - b**2) + 0.0002]
+            system = System(scene, [[0.0, 0.0], target], [[0.0, speed], [0.0, 0.0]],
+                            [D_L, D_S], gravity=0.0)
             before = system.kinetic_energy()
-            system.step(int(0.01 / scene.time_step))
+            hit = _run_through_collision(
+                system, lambda p: math.hypot(*(p[1] - p[0])) - reach)
+            assert hit, (angle, "grain")
             assert system.kinetic_energy() <= before * (1 + slack), (angle, restitution)
