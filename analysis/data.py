@@ -235,3 +235,13 @@ def _fmt(value) -> str:
     if isinstance(value, float):
         return f"{value:.3g}"
     return str(value)
+
+
+def pad_groups(groups) -> np.ndarray:
+    """Index lists of unequal length as one [n_groups, longest] int array padded with −1
+    (the ``curve_points`` variables of the fits)."""
+    width = max(len(g) for g in groups) if groups else 0
+    out = np.full((len(groups), width), -1, dtype=np.int64)
+    for i, g in enumerate(groups):
+        out[i, :len(g)] = g
+    return out

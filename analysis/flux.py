@@ -233,7 +233,7 @@ def fit(ds: xr.Dataset, flux: xr.Dataset | None = None, confidence: float = 0.95
     out["n_widths"] = ("curve", n_widths, {"units": "1"})
     out["n_observations"] = ("curve", n_obs, {"units": "1", "long_name": "realizations fitted"})
     out["verdict"] = ("curve", np.array(verdicts, dtype=object))
-    out["curve_points"] = (("curve", "member"), _pad(groups))
+    out["curve_points"] = (("curve", "member"), data.pad_groups(groups))
     out.attrs.update(confidence=confidence)
     return out
 
@@ -254,10 +254,3 @@ def _verdict(res, c, dof_power, confidence):
                  + (" (differs from 3/2)" if off else " (consistent with 3/2)"))
     return text
 
-
-def _pad(groups):
-    width = max(len(g) for g in groups) if groups else 0
-    out = np.full((len(groups), width), -1, dtype=np.int64)
-    for i, g in enumerate(groups):
-        out[i, :len(g)] = g
-    return out

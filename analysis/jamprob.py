@@ -195,7 +195,7 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
                             {"units": "1", "long_name": "grains per realization N0"})
     out["preferred_law"] = ("curve", np.array(preferred, dtype=object))
     out["verdict"] = ("curve", np.array(verdicts, dtype=object))
-    out["curve_points"] = (("curve", "member"), _pad(groups),
+    out["curve_points"] = (("curve", "member"), data.pad_groups(groups),
                            {"long_name": "positions on point of the curve's grid points (-1 pad)"})
     out.attrs.update(diameter=diameter, confidence=confidence, min_jams=min_jams)
     return out
@@ -255,10 +255,3 @@ def _grains_exited(ds: xr.Dataset) -> np.ndarray:
     last = np.where(remaining[:, -1] >= 0, remaining[:, -1], np.nan)
     return np.nan_to_num(ds["n_grains"].values - last)
 
-
-def _pad(groups):
-    width = max(len(g) for g in groups) if groups else 0
-    out = np.full((len(groups), width), -1, dtype=np.int64)
-    for i, g in enumerate(groups):
-        out[i, :len(g)] = g
-    return out
