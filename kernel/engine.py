@@ -26,6 +26,17 @@ PARK_X = 1.0e3
 stale list entries can never overlap; they are dropped at the next list rebuild."""
 
 
+@njit(cache=True, inline="always")
+def _record_overlap(overlap, d_min, worst, limit, status):
+    """Update the largest overlap over the smaller diameter seen so far, flagging one beyond
+    the limit. The division happens only when the record is broken, which is rare."""
+    if overlap > worst * d_min:
+        worst = overlap / d_min
+        if worst > limit:
+            status = L.ERR_OVERLAP
+    return worst, status
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     """Contact forces and torques on every grain. Returns RUNNING or ERR_OVERLAP."""
@@ -105,11 +116,7 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             if fields:
                 normal_load[i] += fn
                 normal_load[j] += fn
-            d_min = 2.0 * min(ri, rj)
-            if overlap > worst * d_min:  # rare: divide only when the record is broken
-                worst = overlap / d_min
-                if worst > limit:
-                    status = L.ERR_OVERLAP
+            worst, status = _record_overlap(overlap, 2.0 * min(ri, rj), worst, limit, status)
         for k in range(wpair_start[i], wpair_start[i + 1]):
             w = wpair_j[k]
             dx = xi_ - (wall_base[w, 0] + disp_x)
@@ -138,11 +145,7 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
             ti -= ri * ncf
             if fields:
                 normal_load[i] += fn
-            d_min = 2.0 * min(ri, r_w)
-            if overlap > worst * d_min:
-                worst = overlap / d_min
-                if worst > limit:
-                    status = L.ERR_OVERLAP
+            worst, status = _record_overlap(overlap, 2.0 * min(ri, r_w), worst, limit, status)
         force[i, 0] += fxi
         force[i, 1] += fyi
         torque[i] += ti
@@ -171,7 +174,7 @@ def _wall_motion(prm, iprm, fs, ist, t):
 
 
 @njit(cache=True, error_model="numpy")
-def _close_field_window(field_acc, field_stats, ist):
+def _close_field_window(field_acc, field_stats):
     """Fold one window's cell averages into the running mean and variance sums."""
     for c in range(field_acc.shape[0]):
         count = field_acc[c, 0]
@@ -183,7 +186,6 @@ def _close_field_window(field_acc, field_stats, ist):
                 field_stats[c, 5 + q] += m * m
         for q in range(5):
             field_acc[c, q] = 0.0
-    ist[L.S_N_WINDOWS] += 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -354,8 +356,6 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                 x[i, 0, 0] = PARK_X + grain_id[i]
                 x_build[i, 0] = x[i, 0, 0]
                 x_build[i, 1] = 0.0
-                ist[L.S_N_EXITED] += 1
-                fs[L.F_LAST_EXIT] = t
                 continue
             n_alive += 1
             if monitor:
@@ -403,7 +403,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             ist[L.S_N_SAMPLES] += 1
             fs[L.F_NEXT_SAMPLE] += prm[L.P_SAMPLE_INTERVAL]
         if fields and t >= fs[L.F_NEXT_WINDOW] - 0.5 * dt:
-            _close_field_window(field_acc, field_stats, ist)
+            _close_field_window(field_acc, field_stats)
             fs[L.F_NEXT_WINDOW] += prm[L.P_FIELD_WINDOW]
         if n_alive == 0:
             if ist[L.S_PHASE] == L.FLOWING:

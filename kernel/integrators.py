@@ -41,18 +41,13 @@ def gear_predict(x, phi, i):
 @njit(cache=True, inline="always")
 def gear_correct(x, phi, i, ax, ay, alpha, half_dt2):
     """Correct grain i with the accelerations found at the predicted state (m/s², rad/s²)."""
-    c = ax * half_dt2 - x[i, 2, 0]
-    x[i, 0, 0] += GEAR_C0 * c
-    x[i, 1, 0] += GEAR_C1 * c
-    x[i, 2, 0] += c
-    x[i, 3, 0] += GEAR_C3 * c
-    x[i, 4, 0] += GEAR_C4 * c
-    c = ay * half_dt2 - x[i, 2, 1]
-    x[i, 0, 1] += GEAR_C0 * c
-    x[i, 1, 1] += GEAR_C1 * c
-    x[i, 2, 1] += c
-    x[i, 3, 1] += GEAR_C3 * c
-    x[i, 4, 1] += GEAR_C4 * c
+    for d in range(2):
+        c = (ax if d == 0 else ay) * half_dt2 - x[i, 2, d]
+        x[i, 0, d] += GEAR_C0 * c
+        x[i, 1, d] += GEAR_C1 * c
+        x[i, 2, d] += c
+        x[i, 3, d] += GEAR_C3 * c
+        x[i, 4, d] += GEAR_C4 * c
     c = alpha * half_dt2 - phi[i, 2]
     phi[i, 0] += GEAR_C0 * c
     phi[i, 1] += GEAR_C1 * c

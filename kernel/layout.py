@@ -80,8 +80,7 @@ F_DISP_BUILD_X = 12   # wall displacement at the last neighbour build
 F_DISP_BUILD_Y = 13
 F_FINAL_FLOW = 14     # censored final flowing interval, s
 F_END_TIME = 15
-F_LAST_EXIT = 16      # time of the most recent exit, s
-N_FS = 17
+N_FS = 16
 
 # --- ist: integer scalar state -----------------------------------------------------------------
 S_STEP = 0          # steps since the phase began (time = step · Δt)
@@ -98,11 +97,8 @@ S_N_WPAIRS = 10
 S_REBUILDS = 11
 S_GRAIN_STEPS = 12
 S_NEED_REBUILD = 13
-S_N_WALLS = 14
-S_N_WINDOWS = 15
-S_N_EXITED = 16
-S_HOPPER_AT_CHECK = 17  # grains in the hopper when the post-shake check began
-N_IST = 18
+S_HOPPER_AT_CHECK = 14  # grains in the hopper when the post-shake check began
+N_IST = 15
 
 # monitor phases
 FLOWING = 0

@@ -423,8 +423,6 @@ def _validate(s: Scene) -> None:
              f"got {s.exit_depth!r}")
     _require(s.field_window >= s.time_step, "field_window",
              f"must be at least one time step ({s.time_step:.3g} s), got {s.field_window!r}")
-    if s.integrator not in INTEGRATORS:
-        return
     dt_max = s.max_stable_time_step()
     if s.check_time_step and s.time_step > dt_max:
         delta_min = s.contact_time / dt_max

@@ -36,8 +36,6 @@ WALL_KEYS = ("wall_base", "wall_cell_start", "wall_order")
 SCRATCH_KEYS = ("force", "torque", "normal_load")
 LOG_KEYS = ("jam_f", "jam_i", "shake_log", "samples", "exit_time")
 FIELD_KEYS = ("field_acc", "field_stats")
-SCALAR_KEYS = ("prm", "iprm", "fs", "ist")
-EXTRA_KEYS = ("grain_diameter", "is_lid")
 
 
 class State(dict):
@@ -185,7 +183,6 @@ def new_state(scene: Scene, seed: int) -> State:
     ist[L.S_N] = n
     ist[L.S_N_ALIVE] = n
     ist[L.S_NEED_REBUILD] = 1
-    ist[L.S_N_WALLS] = len(hopper.wall_position)
     st["ist"] = ist
     st["wall_top"] = np.array(hopper.wall_top)
     st["incline_top"] = np.array(hopper.incline_top)
@@ -221,7 +218,6 @@ def open_outlet(st: State, scene: Scene) -> None:
     ist[L.S_GRAIN_STEPS] = 0
     ist[L.S_REBUILDS] = 0
     ist[L.S_NEED_REBUILD] = 1
-    ist[L.S_N_WALLS] = len(st["wall_base"])
     ist[L.S_PHASE] = L.FLOWING
     st["samples"][0] = ist[L.S_N_ALIVE]
     ist[L.S_N_SAMPLES] = 1

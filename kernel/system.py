@@ -79,24 +79,18 @@ class System:
         st["is_lid"] = walls.is_lid
         st["wall_cell_start"] = np.zeros(iprm[L.I_WNCX] * iprm[L.I_WNCY] + 1, np.int64)
         st["wall_order"] = np.zeros(len(wall_position), np.int64)
-        st["ist"][L.S_N_WALLS] = len(wall_position)
         self._state = st
-        self._start_accelerations()
         from .realization import _kernels
 
         _, bin_walls = _kernels()
         bin_walls(st["wall_base"], prm, iprm, st["wall_cell_start"], st["wall_order"])
+        self._start_accelerations()
         self.time = 0.0
 
     def _start_accelerations(self) -> None:
         """Seed the integrators with the accelerations at t = 0 (a start with zero
         acceleration would cost a velocity error of g Δt/2 forever)."""
-        from .realization import _kernels
-
-        _, bin_walls = _kernels()
         st = self._state
-        bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"],
-                  st["wall_order"])
         force, _ = self.forces()
         order = self._order()
         half_dt2 = 0.5 * self.scene.time_step**2

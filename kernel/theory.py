@@ -83,7 +83,7 @@ def normal_collision(stiffness: float, damping: float, reduced_mass: float,
 
 
 def sliding_impact(normal_speed: float, tangential_speed: float, friction: float,
-                   restitution: float, radius: float, wall: bool = True) -> dict:
+                   restitution: float, radius: float) -> dict:
     """Oblique impact of a disk (I = m r²/2) on a fixed particle when the contact slides
     throughout: the tangential impulse is μ times the normal one, J_t = μ (1 + e) m̄ v_n.
 
@@ -92,8 +92,6 @@ def sliding_impact(normal_speed: float, tangential_speed: float, friction: float
     whether gross sliding holds (the contact-point slip never reverses: 3 μ (1 + e) v_n < v_t
     for a disk on an immobile wall).
     """
-    if not wall:
-        raise NotImplementedError("only impacts on immobile wall particles")
     dv = friction * (1 + restitution) * normal_speed
     return {"tangential_speed": tangential_speed - dv,
             "spin": -2.0 * dv / radius,
