@@ -37,16 +37,66 @@ def _record_overlap(overlap, d_min, worst, limit, status):
     return worst, status
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
-    """Contact forces and torques on every grain. Returns RUNNING or ERR_OVERLAP."""
+@njit(cache=True, inline="always")
+def _store_kinematics(x, phi, inv_dt, kin, i):
+    """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) into its row of
+    the compact kinematics array."""
+    kin[i, 0] = x[i, 0, 0]
+    kin[i, 1] = x[i, 0, 1]
+    kin[i, 2] = x[i, 1, 0] * inv_dt
+    kin[i, 3] = x[i, 1, 1] * inv_dt
+    kin[i, 4] = phi[i, 1] * inv_dt
+
+
+@njit(cache=True, error_model="numpy")
+def _refresh_work(grains, pairs, prm, ist, work):
+    """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
+    every grain's kinematics row, with its radius (m) and inverse mass (1/kg), and the row
+    (grain i) of every grain–grain and grain–wall list entry."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
+    kin, pair_i, wpair_i, touching = work
+    inv_dt = 1.0 / prm[L.P_DT]
+    for i in range(ist[L.S_N]):
+        _store_kinematics(x, phi, inv_dt, kin, i)
+        kin[i, 5] = radius[i]
+        kin[i, 6] = inv_mass[i]
+        for k in range(pair_start[i], pair_start[i + 1]):
+            pair_i[k] = i
+        for k in range(wpair_start[i], wpair_start[i + 1]):
+            wpair_i[k] = i
+
+
+@njit(cache=True, error_model="numpy")
+def _new_work(grains, pairs, prm, ist):
+    """Allocate and fill the derived work arrays of one :func:`advance` call. They are never
+    saved: a checkpoint holds the state they are computed from."""
+    x = grains[0]
+    pair_j = pairs[1]
+    work = (np.empty((x.shape[0], 8)), np.empty(pair_j.shape[0], np.int32),
+            np.empty(pairs[4].shape[0], np.int32), np.empty((pair_j.shape[0], 3), np.int32))
+    _refresh_work(grains, pairs, prm, ist, work)
+    return work
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
+    """Contact forces and torques on every grain, from the kinematics rows in ``work``.
+    Returns RUNNING or ERR_OVERLAP.
+
+    Two flat passes over the pair list rather than a loop over grains with a loop over their
+    partners: the first picks out the pairs that touch (branch-free, and forgets the springs of
+    those that do not), the second computes only those. Both the partner-loop exits and the
+    touch test (a third of the listed pairs do not touch) were branches the processor could not
+    predict; without them a step of the default scene is about 18 % faster (BENCHMARKS.md).
+    """
+    mass = grains[3]
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
     wall_base = walls[0]
     force, torque, normal_load = scratch
+    kin, pair_i, wpair_i, touching = work
     n = ist[L.S_N]
     dt = prm[L.P_DT]
-    inv_dt = 1.0 / dt
     kn = prm[L.P_KN]
     kt = prm[L.P_KT]
     gamma_n = prm[L.P_GAMMA_N]
@@ -75,82 +125,97 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     if fields:
         normal_load[:n] = 0.0
 
-    for i in range(n):
-        xi_ = x[i, 0, 0]
-        yi_ = x[i, 0, 1]
-        ri = radius[i]
-        fxi = 0.0
-        fyi = 0.0
-        ti = 0.0
-        for k in range(pair_start[i], pair_start[i + 1]):
-            j = pair_j[k]
-            dx = xi_ - x[j, 0, 0]
-            dy = yi_ - x[j, 0, 1]
-            rj = radius[j]
-            reach = ri + rj
-            r2 = dx * dx + dy * dy
-            if r2 >= reach * reach:
-                if history:
-                    pair_xi[k, 0] = 0.0
-                    pair_xi[k, 1] = 0.0
-                continue
-            sx = 0.0
-            sy = 0.0
+    n_touching = 0
+    for k in range(ist[L.S_N_PAIRS]):
+        i = pair_i[k]
+        j = pair_j[k]
+        dx = kin[i, 0] - kin[j, 0]
+        dy = kin[i, 1] - kin[j, 1]
+        reach = kin[i, 5] + kin[j, 5]
+        touches = dx * dx + dy * dy < reach * reach
+        touching[n_touching, 0] = k
+        touching[n_touching, 1] = i
+        touching[n_touching, 2] = j
+        n_touching += touches
+        if history:
+            keep = 1.0 if touches else 0.0
+            pair_xi[k, 0] *= keep
+            pair_xi[k, 1] *= keep
+
+    for q in range(n_touching):
+        k = touching[q, 0]
+        i = touching[q, 1]
+        j = touching[q, 2]
+        dx = kin[i, 0] - kin[j, 0]
+        dy = kin[i, 1] - kin[j, 1]
+        ri = kin[i, 5]
+        rj = kin[j, 5]
+        sx = 0.0
+        sy = 0.0
+        if history:
+            sx = pair_xi[k, 0]
+            sy = pair_xi[k, 1]
+        fx, fy, ncf, fn, overlap, sx, sy = contact_force(
+            dx, dy, dx * dx + dy * dy, kin[i, 2] - kin[j, 2], kin[i, 3] - kin[j, 3],
+            ri, rj, kin[i, 4], kin[j, 4], 1.0 / (kin[i, 6] + kin[j, 6]),
+            kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
+        if history:
+            pair_xi[k, 0] = sx
+            pair_xi[k, 1] = sy
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        torque[i] -= ri * ncf
+        torque[j] -= rj * ncf
+        if fields:
+            normal_load[i] += fn
+            normal_load[j] += fn
+        worst, status = _record_overlap(overlap, 2.0 * min(ri, rj), worst, limit, status)
+
+    # Few grains touch a wall: one pass, with the branch.
+    for k in range(ist[L.S_N_WPAIRS]):
+        i = wpair_i[k]
+        w = wpair_j[k]
+        ri = kin[i, 5]
+        dx = kin[i, 0] - (wall_base[w, 0] + disp_x)
+        dy = kin[i, 1] - (wall_base[w, 1] + disp_y)
+        reach = ri + r_w
+        r2 = dx * dx + dy * dy
+        if r2 >= reach * reach:
             if history:
-                sx = pair_xi[k, 0]
-                sy = pair_xi[k, 1]
-            fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-                dx, dy, r2,
-                (x[i, 1, 0] - x[j, 1, 0]) * inv_dt, (x[i, 1, 1] - x[j, 1, 1]) * inv_dt,
-                ri, rj, phi[i, 1] * inv_dt, phi[j, 1] * inv_dt, 1.0 / (inv_mass[i] + inv_mass[j]),
-                kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
-            if history:
-                pair_xi[k, 0] = sx
-                pair_xi[k, 1] = sy
-            fxi += fx
-            fyi += fy
-            force[j, 0] -= fx
-            force[j, 1] -= fy
-            ti -= ri * ncf
-            torque[j] -= rj * ncf
-            if fields:
-                normal_load[i] += fn
-                normal_load[j] += fn
-            worst, status = _record_overlap(overlap, 2.0 * min(ri, rj), worst, limit, status)
-        for k in range(wpair_start[i], wpair_start[i + 1]):
-            w = wpair_j[k]
-            dx = xi_ - (wall_base[w, 0] + disp_x)
-            dy = yi_ - (wall_base[w, 1] + disp_y)
-            reach = ri + r_w
-            r2 = dx * dx + dy * dy
-            if r2 >= reach * reach:
-                if history:
-                    wpair_xi[k, 0] = 0.0
-                    wpair_xi[k, 1] = 0.0
-                continue
-            sx = 0.0
-            sy = 0.0
-            if history:
-                sx = wpair_xi[k, 0]
-                sy = wpair_xi[k, 1]
-            fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-                dx, dy, r2, x[i, 1, 0] * inv_dt - wvx, x[i, 1, 1] * inv_dt - wvy,
-                ri, r_w, phi[i, 1] * inv_dt, 0.0, mass[i],
-                kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
-            if history:
-                wpair_xi[k, 0] = sx
-                wpair_xi[k, 1] = sy
-            fxi += fx
-            fyi += fy
-            ti -= ri * ncf
-            if fields:
-                normal_load[i] += fn
-            worst, status = _record_overlap(overlap, 2.0 * min(ri, r_w), worst, limit, status)
-        force[i, 0] += fxi
-        force[i, 1] += fyi
-        torque[i] += ti
+                wpair_xi[k, 0] = 0.0
+                wpair_xi[k, 1] = 0.0
+            continue
+        sx = 0.0
+        sy = 0.0
+        if history:
+            sx = wpair_xi[k, 0]
+            sy = wpair_xi[k, 1]
+        fx, fy, ncf, fn, overlap, sx, sy = contact_force(
+            dx, dy, r2, kin[i, 2] - wvx, kin[i, 3] - wvy,
+            ri, r_w, kin[i, 4], 0.0, mass[i],
+            kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
+        if history:
+            wpair_xi[k, 0] = sx
+            wpair_xi[k, 1] = sy
+        force[i, 0] += fx
+        force[i, 1] += fy
+        torque[i] -= ri * ncf
+        if fields:
+            normal_load[i] += fn
+        worst, status = _record_overlap(overlap, 2.0 * min(ri, r_w), worst, limit, status)
     fs[L.F_MAX_OVERLAP] = worst
     return status
+
+
+@njit(cache=True, error_model="numpy")
+def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
+    """Contact forces and torques on every grain at the current state, through the current
+    lists (for validation and tests; :func:`advance` keeps its work arrays between steps).
+    Returns RUNNING or ERR_OVERLAP."""
+    work = _new_work(grains, pairs, prm, ist)
+    return _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
 
 
 @njit(cache=True, inline="always")
@@ -278,6 +343,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     # chunk that reaches step_stop ends corrected, so chunking never changes a result; a run
     # that ends (empty, jammed, stalled, unjammable) or fails mid-chunk is left predicted one
     # step ahead, which nothing reads (results come from the logs, not the final positions).
+    work = _new_work(grains, pairs, prm, ist)
+    kin = work[0]
     predicted = False
     moved2 = 0.0
     while ist[L.S_STEP] < step_stop:
@@ -302,6 +369,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                         gear_predict(x, phi, i)
                     else:
                         verlet_predict(x, phi, i)
+                    _store_kinematics(x, phi, inv_dt, kin, i)
                     ddx = x[i, 0, 0] - x_build[i, 0]
                     ddy = x[i, 0, 1] - x_build[i, 1]
                     d2 = ddx * ddx + ddy * ddy
@@ -316,8 +384,9 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             if status != L.RUNNING:
                 return status
             n = ist[L.S_N]
+            _refresh_work(grains, pairs, prm, ist, work)
 
-        status = compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist)
+        status = _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
         if status != L.RUNNING:
             return status
 
@@ -355,6 +424,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     phi[i, k] = 0.0
                 x[i, 0, 0] = PARK_X + grain_id[i]
                 x_build[i, 0] = x[i, 0, 0]
+                _store_kinematics(x, phi, inv_dt, kin, i)
                 x_build[i, 1] = 0.0
                 continue
             n_alive += 1
@@ -384,6 +454,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     gear_predict(x, phi, i)
                 else:
                     verlet_predict(x, phi, i)
+                _store_kinematics(x, phi, inv_dt, kin, i)
                 ddx = x[i, 0, 0] - x_build[i, 0]
                 ddy = x[i, 0, 1] - x_build[i, 1]
                 d2 = ddx * ddx + ddy * ddy
