@@ -18,7 +18,8 @@ from numba import njit
 
 from . import layout as L
 from .contacts import contact_force
-from .integrators import gear_correct, gear_predict, verlet_correct, verlet_predict
+from .integrators import (gear_correct, gear_correct_predict, gear_predict, verlet_correct,
+                          verlet_predict)
 from .neighbours import rebuild
 
 PARK_X = 1.0e3
@@ -403,13 +404,30 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             ax = force[i, 0] * inv_mass[i]
             ay = force[i, 1] * inv_mass[i] - gravity
             alpha = torque[i] * inv_inertia[i]
-            if gear:
-                gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
-            else:
+            # Correct this step and, when fusing, predict the next; (px, py) is the corrected
+            # position, (sx, sy) and spin the corrected Δt·v and Δt·ω.
+            if fuse and gear:
+                # One pass over the derivatives, the corrected values held in registers.
+                px, py, sx, sy, spin = gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2)
+            elif fuse:
                 verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
-            px = x[i, 0, 0]
-            py = x[i, 0, 1]
-            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(phi[i, 1])):
+                px = x[i, 0, 0]
+                py = x[i, 0, 1]
+                sx = x[i, 1, 0]
+                sy = x[i, 1, 1]
+                spin = phi[i, 1]
+                verlet_predict(x, phi, i)
+            else:
+                if gear:
+                    gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
+                else:
+                    verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
+                px = x[i, 0, 0]
+                py = x[i, 0, 1]
+                sx = x[i, 1, 0]
+                sy = x[i, 1, 1]
+                spin = phi[i, 1]
+            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(spin)):
                 return L.ERR_NONFINITE
             qx = px - disp_x
             qy = py - disp_y
@@ -442,18 +460,14 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                 cy = int(math.floor((qy - fy_lo) * fcell_inv))
                 if 0 <= cx < fnx and 0 <= cy < fny:
                     c = cy * fnx + cx
-                    vx = x[i, 1, 0] * inv_dt
-                    vy = x[i, 1, 1] * inv_dt
+                    vx = sx * inv_dt
+                    vy = sy * inv_dt
                     field_acc[c, 0] += 1.0
                     field_acc[c, 1] += math.sqrt(vx * vx + vy * vy)
                     field_acc[c, 2] += vx
                     field_acc[c, 3] += vy
                     field_acc[c, 4] += normal_load[i] / (mass[i] * gravity)
             if fuse:
-                if gear:
-                    gear_predict(x, phi, i)
-                else:
-                    verlet_predict(x, phi, i)
                 _store_kinematics(x, phi, inv_dt, kin, i)
                 ddx = x[i, 0, 0] - x_build[i, 0]
                 ddy = x[i, 0, 1] - x_build[i, 1]

@@ -57,6 +57,47 @@ def gear_correct(x, phi, i, ax, ay, alpha, half_dt2):
 
 
 @njit(cache=True, inline="always")
+def gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2):
+    """:func:`gear_correct` then :func:`gear_predict` with the corrected values held in
+    registers (one load and one store of each derivative instead of two). Returns the
+    corrected position (m), the corrected scaled velocity Δt·v (m) and the corrected Δt·ω."""
+    px = 0.0
+    py = 0.0
+    sx = 0.0
+    sy = 0.0
+    for d in range(2):
+        c = (ax if d == 0 else ay) * half_dt2 - x[i, 2, d]
+        y0 = x[i, 0, d] + GEAR_C0 * c
+        y1 = x[i, 1, d] + GEAR_C1 * c
+        y2 = x[i, 2, d] + c
+        y3 = x[i, 3, d] + GEAR_C3 * c
+        y4 = x[i, 4, d] + GEAR_C4 * c
+        x[i, 0, d] = y0 + y1 + y2 + y3 + y4
+        x[i, 1, d] = y1 + 2.0 * y2 + 3.0 * y3 + 4.0 * y4
+        x[i, 2, d] = y2 + 3.0 * y3 + 6.0 * y4
+        x[i, 3, d] = y3 + 4.0 * y4
+        x[i, 4, d] = y4
+        if d == 0:
+            px = y0
+            sx = y1
+        else:
+            py = y0
+            sy = y1
+    c = alpha * half_dt2 - phi[i, 2]
+    p0 = phi[i, 0] + GEAR_C0 * c
+    p1 = phi[i, 1] + GEAR_C1 * c
+    p2 = phi[i, 2] + c
+    p3 = phi[i, 3] + GEAR_C3 * c
+    p4 = phi[i, 4] + GEAR_C4 * c
+    phi[i, 0] = p0 + p1 + p2 + p3 + p4
+    phi[i, 1] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
+    phi[i, 2] = p2 + 3.0 * p3 + 6.0 * p4
+    phi[i, 3] = p3 + 4.0 * p4
+    phi[i, 4] = p4
+    return px, py, sx, sy, p1
+
+
+@njit(cache=True, inline="always")
 def verlet_predict(x, phi, i):
     """Half kick with the old acceleration and drift; then x1 is set provisionally to
     Δt·[v(t) + Δt(3a(t) − a(t − Δt))/2], the velocity the damping and friction forces see.
@@ -86,3 +127,4 @@ def verlet_correct(x, phi, i, ax, ay, alpha, half_dt2):
     x[i, 2, 0] = new_x
     x[i, 2, 1] = new_y
     phi[i, 2] = new_phi
+
