@@ -45,22 +45,21 @@ def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mb
     nx = dx * inv_r
     ny = dy * inv_r
     overlap = radius_i + radius_j - r
+    vn = dvx * nx + dvy * ny
     fn = kn * overlap
     if damped:
-        fn -= gamma_n * mbar * (dvx * nx + dvy * ny)
+        fn -= gamma_n * mbar * vn
         if fn < 0.0:
             fn = 0.0
     fx = fn * nx
     fy = fn * ny
     n_cross_ft = 0.0
     if friction:
-        # Relative velocity of the contact point: v_i − v_j − (r_i ω_i + r_j ω_j) t, t = z × n.
+        # Relative velocity of the contact point: v_i − v_j − (r_i ω_i + r_j ω_j) t, t = z × n;
+        # the spin term is tangential, so the tangential part is v − v_n n plus it.
         spin = radius_i * omega_i + radius_j * omega_j
-        vcx = dvx + spin * ny
-        vcy = dvy - spin * nx
-        vcn = vcx * nx + vcy * ny
-        vtx = vcx - vcn * nx
-        vty = vcy - vcn * ny
+        vtx = dvx - vn * nx + spin * ny
+        vty = dvy - vn * ny - spin * nx
         gamma_t = 0.5 * gamma_n * mbar
         if history:
             xi_x += vtx * dt

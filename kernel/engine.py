@@ -82,8 +82,9 @@ def _new_work(grains, pairs, prm, ist):
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
-    """Contact forces and torques on every grain, from the kinematics rows in ``work``.
-    Returns RUNNING or ERR_OVERLAP.
+    """Add the contact forces and torques on every grain, from the kinematics rows in
+    ``work``, to ``force`` and ``torque`` (zero on entry: the corrector zeroes each grain's
+    after reading it). Returns RUNNING or ERR_OVERLAP.
 
     Two flat passes over the pair list rather than a loop over grains with a loop over their
     partners: the first picks out the pairs that touch (branch-free, and forgets the springs of
@@ -119,10 +120,6 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     worst = fs[L.F_MAX_OVERLAP]
     status = L.RUNNING
 
-    for i in range(n):
-        force[i, 0] = 0.0
-        force[i, 1] = 0.0
-        torque[i] = 0.0
     if fields:
         normal_load[:n] = 0.0
 
@@ -216,6 +213,8 @@ def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     lists (for validation and tests; :func:`advance` keeps its work arrays between steps).
     Returns RUNNING or ERR_OVERLAP."""
     work = _new_work(grains, pairs, prm, ist)
+    scratch[0][:] = 0.0
+    scratch[1][:] = 0.0
     return _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
 
 
@@ -346,6 +345,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     # step ahead, which nothing reads (results come from the logs, not the final positions).
     work = _new_work(grains, pairs, prm, ist)
     kin = work[0]
+    force[:] = 0.0
+    torque[:] = 0.0
     predicted = False
     moved2 = 0.0
     while ist[L.S_STEP] < step_stop:
@@ -404,6 +405,9 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             ax = force[i, 0] * inv_mass[i]
             ay = force[i, 1] * inv_mass[i] - gravity
             alpha = torque[i] * inv_inertia[i]
+            force[i, 0] = 0.0
+            force[i, 1] = 0.0
+            torque[i] = 0.0
             # Correct this step and, when fusing, predict the next; (px, py) is the corrected
             # position, (sx, sy) and spin the corrected Δt·v and Δt·ω.
             if fuse and gear:

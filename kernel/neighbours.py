@@ -39,8 +39,7 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
 
 @njit(cache=True, error_model="numpy")
 def _permute_rows(a, perm, n):
-    tmp = a[perm[:n]].copy()
-    a[:n] = tmp
+    a[:n] = a[perm[:n]]
 
 
 @njit(cache=True, error_model="numpy")
@@ -111,8 +110,9 @@ def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
     alive[n:n_old] = 0
     ist[L.S_N] = n
 
-    # Grain–grain pairs within r_i + r_j + skin, j > i (sorted by cell, so scan j from i + 1
-    # in the own cell and in the cells after it).
+    # Grain–grain pairs within r_i + r_j + skin, j > i. The grains are sorted by cell, so the
+    # partners after i are in its own cell (after i) and in the half of the neighbour cells
+    # that come later in cell order: the next cell in the row and three in the row above.
     cap = pair_j.shape[0]
     n_pairs = 0
     for i in range(n):
@@ -122,27 +122,24 @@ def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
         ri = radius[i]
         cx = min(max(int((xi - x_lo) * inv_cell), 0), ncx - 1)
         cy = min(max(int((yi - y_lo) * inv_cell), 0), ncy - 1)
-        for oy in range(-1, 2):
+        for s in range(5):
+            ox = (0, 1, -1, 0, 1)[s]
+            oy = (0, 0, 1, 1, 1)[s]
+            nx_ = cx + ox
             ny_ = cy + oy
-            if ny_ < 0 or ny_ >= ncy:
+            if nx_ < 0 or nx_ >= ncx or ny_ >= ncy:
                 continue
-            for ox in range(-1, 2):
-                nx_ = cx + ox
-                if nx_ < 0 or nx_ >= ncx:
-                    continue
-                c = ny_ * ncx + nx_
-                lo = cell_start[c]
-                if lo <= i:
-                    lo = i + 1
-                for j in range(lo, cell_start[c + 1]):
-                    dx = xi - x[j, 0, 0]
-                    dy = yi - x[j, 0, 1]
-                    reach = ri + radius[j] + skin
-                    if dx * dx + dy * dy < reach * reach:
-                        if n_pairs >= cap:
-                            return L.ERR_PAIR_OVERFLOW
-                        pair_j[n_pairs] = j
-                        n_pairs += 1
+            c = ny_ * ncx + nx_
+            lo = cell_start[c] if s > 0 else i + 1
+            for j in range(lo, cell_start[c + 1]):
+                dx = xi - x[j, 0, 0]
+                dy = yi - x[j, 0, 1]
+                reach = ri + radius[j] + skin
+                if dx * dx + dy * dy < reach * reach:
+                    if n_pairs >= cap:
+                        return L.ERR_PAIR_OVERFLOW
+                    pair_j[n_pairs] = j
+                    n_pairs += 1
     pair_start[n] = n_pairs
     ist[L.S_N_PAIRS] = n_pairs
 

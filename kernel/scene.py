@@ -42,7 +42,7 @@ SHAKE_DIRECTIONS = ("vertical", "horizontal")
 # Verlet at e = 1e-3, δ = 50 (γΔt = 0.41) were unstable; Gear ran a size ratio of 4 from δ ≈ 40
 # (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit is set below the δ = 20
 # failure (ωΔt = 0.31), conservative for large size ratios.
-STABILITY_LIMITS = {"gear4": (0.3, 0.1), "verlet": (0.32, 0.15)}
+STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
 

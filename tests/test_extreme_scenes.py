@@ -182,7 +182,8 @@ def test_default_materials_unstable_steps_are_refused(integrator, delta):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_default_materials_settle_at_gears_smallest_accepted_step(seed):
-    """Gear at δ = 21 (its minimum for the default materials): 4-9 s a seed."""
+    """Gear at δ = 23 (its minimum for the default materials; δ = 21 sat on the edge, see
+    docs/numerics.md gap 1)."""
     from kernel.converge import HOPPER
 
     scene = _smallest_accepted(**{**HOPPER, "n_grains": 300, "fields": False},
@@ -253,24 +254,26 @@ def test_size_ratio_four_hopper_runs_at_the_smallest_accepted_step(integrator):
     assert_sound(r, scene)
 
 
-def test_stalled_means_nothing_is_left_above_the_opening():
-    """Regression test for numerics gap 2, fixed in 3ca9104: this size-ratio-4 packing jams
-    under an arch 2 cm above the outlet, higher than the old 2 d_l search height, and was
-    reported "stalled" (never shaken) with 118 grains above the opening. (δ = 50 is now below
-    Gear's limit for this size ratio but ran stably; kept to reproduce the case.)"""
-    scene = Scene(**SMALL, **RATIO4, check_time_step=False)
-    run = Realization(scene, 1, packing_cache=False)
+@pytest.mark.parametrize("seed", [1, 2])
+def test_stalled_means_nothing_is_left_above_the_opening(seed):
+    """Regression test for numerics gap 2, fixed in 3ca9104: a size-ratio-4 packing that jammed
+    under an arch 2 cm above the outlet, higher than the old 2 d_l search height, was reported
+    "stalled" (never shaken) with 118 grains above the opening. That one realization (δ = 50,
+    2.5 cm) depended on round-off and no longer jams; this 1.8 cm outlet jams in every seed
+    (3 jams each, measured), so both sides of the rule are exercised: the jams are shaken, and
+    the run ends stalled only with nothing left over the opening."""
+    scene = _smallest_accepted(**{**SMALL, "outlet_width": 0.018}, **RATIO4)
+    run = Realization(scene, seed, packing_cache=False)
     r = run.run(1.0)
     assert_sound(r, scene)
-    if r.status == "stalled":
-        st = run._state
-        n = int(st["ist"][L.S_N])
-        alive = st["alive"][:n].astype(bool)
-        pos = st["x"][:n, 0][alive]
-        above = (np.abs(pos[:, 0]) < 0.5 * scene.outlet_width) & (pos[:, 1] > 0)
-        assert above.sum() == 0, f"{above.sum()} grains above the opening"
-    else:
-        assert r.n_jams >= 1  # the arch is now a jam, and shaken
+    assert r.n_jams >= 1
+    assert r.status == "stalled"
+    st = run._state
+    n = int(st["ist"][L.S_N])
+    alive = st["alive"][:n].astype(bool)
+    pos = st["x"][:n, 0][alive]
+    above = (np.abs(pos[:, 0]) < 0.5 * scene.outlet_width) & (pos[:, 1] > 0)
+    assert above.sum() == 0, f"{above.sum()} grains above the opening"
 
 
 # --- geometry -----------------------------------------------------------------------------------
