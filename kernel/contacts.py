@@ -40,11 +40,10 @@ def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mb
         −r_j n × F_t on j), the normal force magnitude fn ≥ 0, the overlap x (m) and the updated
         spring. A caller forgets the spring (ξ = 0) when a pair stops overlapping.
     """
-    r = math.sqrt(r2)
-    inv_r = 1.0 / r
+    inv_r = 1.0 / math.sqrt(r2)
     nx = dx * inv_r
     ny = dy * inv_r
-    overlap = radius_i + radius_j - r
+    overlap = radius_i + radius_j - r2 * inv_r
     vn = dvx * nx + dvy * ny
     fn = kn * overlap
     if damped:

@@ -80,6 +80,44 @@ def _new_work(grains, pairs, prm, ist):
     return work
 
 
+@njit(cache=True, inline="always")
+def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_load, kn, kt,
+                    gamma_n, mu, dt, limit, worst, status, friction, history, damped, fields):
+    """Forces of the touching grain–grain pairs (the second pass of :func:`_forces`)."""
+    for q in range(n_touching):
+        k = touching[q, 0]
+        i = touching[q, 1]
+        j = touching[q, 2]
+        dx = kin[i, 0] - kin[j, 0]
+        dy = kin[i, 1] - kin[j, 1]
+        ri = kin[i, 5]
+        rj = kin[j, 5]
+        sx = 0.0
+        sy = 0.0
+        if history:
+            sx = pair_xi[k, 0]
+            sy = pair_xi[k, 1]
+        fx, fy, ncf, fn, overlap, sx, sy = contact_force(
+            dx, dy, dx * dx + dy * dy, kin[i, 2] - kin[j, 2], kin[i, 3] - kin[j, 3],
+            ri, rj, kin[i, 4], kin[j, 4], 1.0 / (kin[i, 6] + kin[j, 6]),
+            kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
+        if history:
+            pair_xi[k, 0] = sx
+            pair_xi[k, 1] = sy
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        torque[i] -= ri * ncf
+        torque[j] -= rj * ncf
+        if fields:
+            normal_load[i] += fn
+            normal_load[j] += fn
+        worst, status = _record_overlap(overlap, 2.0 * min(ri, rj), worst, limit, status)
+
+    return worst, status
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     """Add the contact forces and torques on every grain, from the kinematics rows in
@@ -140,36 +178,16 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
             pair_xi[k, 0] *= keep
             pair_xi[k, 1] *= keep
 
-    for q in range(n_touching):
-        k = touching[q, 0]
-        i = touching[q, 1]
-        j = touching[q, 2]
-        dx = kin[i, 0] - kin[j, 0]
-        dy = kin[i, 1] - kin[j, 1]
-        ri = kin[i, 5]
-        rj = kin[j, 5]
-        sx = 0.0
-        sy = 0.0
-        if history:
-            sx = pair_xi[k, 0]
-            sy = pair_xi[k, 1]
-        fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, dx * dx + dy * dy, kin[i, 2] - kin[j, 2], kin[i, 3] - kin[j, 3],
-            ri, rj, kin[i, 4], kin[j, 4], 1.0 / (kin[i, 6] + kin[j, 6]),
-            kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
-        if history:
-            pair_xi[k, 0] = sx
-            pair_xi[k, 1] = sy
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[j, 0] -= fx
-        force[j, 1] -= fy
-        torque[i] -= ri * ncf
-        torque[j] -= rj * ncf
-        if fields:
-            normal_load[i] += fn
-            normal_load[j] += fn
-        worst, status = _record_overlap(overlap, 2.0 * min(ri, rj), worst, limit, status)
+    if friction and history and damped and not fields:
+        # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
+        # flags as constants, which the compiler folds away: 3 % of a step.
+        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
+                                        normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
+                                        status, True, True, True, False)
+    else:
+        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
+                                        normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
+                                        status, friction, history, damped, fields)
 
     # Few grains touch a wall: one pass, with the branch.
     for k in range(ist[L.S_N_WPAIRS]):

@@ -111,35 +111,33 @@ def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
     ist[L.S_N] = n
 
     # Grain–grain pairs within r_i + r_j + skin, j > i. The grains are sorted by cell, so the
-    # partners after i are in its own cell (after i) and in the half of the neighbour cells
-    # that come later in cell order: the next cell in the row and three in the row above.
+    # partners after i are in its own cell (after i), the next cell in the row and the three
+    # cells of the row above: two runs of consecutive cells, so two contiguous index ranges.
+    # Entries are appended branch-free (written, then kept or not): whether a candidate is
+    # in reach is a coin toss the processor cannot predict.
     cap = pair_j.shape[0]
     n_pairs = 0
     for i in range(n):
         pair_start[i] = n_pairs
         xi = x[i, 0, 0]
         yi = x[i, 0, 1]
-        ri = radius[i]
+        ri = radius[i] + skin
         cx = min(max(int((xi - x_lo) * inv_cell), 0), ncx - 1)
         cy = min(max(int((yi - y_lo) * inv_cell), 0), ncy - 1)
-        for s in range(5):
-            ox = (0, 1, -1, 0, 1)[s]
-            oy = (0, 0, 1, 1, 1)[s]
-            nx_ = cx + ox
-            ny_ = cy + oy
-            if nx_ < 0 or nx_ >= ncx or ny_ >= ncy:
-                continue
-            c = ny_ * ncx + nx_
-            lo = cell_start[c] if s > 0 else i + 1
-            for j in range(lo, cell_start[c + 1]):
+        c = cy * ncx + cx
+        last = c + 1 if cx < ncx - 1 else c           # own row: cells c .. last
+        lo_above = c + ncx - 1 if cx > 0 else c + ncx  # row above: lo_above .. last + ncx
+        for run in range(2 if cy < ncy - 1 else 1):
+            lo = i + 1 if run == 0 else cell_start[lo_above]
+            hi = cell_start[last + 1] if run == 0 else cell_start[last + ncx + 1]
+            for j in range(lo, hi):
                 dx = xi - x[j, 0, 0]
                 dy = yi - x[j, 0, 1]
-                reach = ri + radius[j] + skin
-                if dx * dx + dy * dy < reach * reach:
-                    if n_pairs >= cap:
-                        return L.ERR_PAIR_OVERFLOW
-                    pair_j[n_pairs] = j
-                    n_pairs += 1
+                reach = ri + radius[j]
+                if n_pairs >= cap:
+                    return L.ERR_PAIR_OVERFLOW
+                pair_j[n_pairs] = j
+                n_pairs += dx * dx + dy * dy < reach * reach
     pair_start[n] = n_pairs
     ist[L.S_N_PAIRS] = n_pairs
 

@@ -17,7 +17,9 @@ SMALL = dict(n_grains=150, hopper_width=0.08, outlet_width=0.025, wall_angle=45.
              max_time=20.0)
 
 
-def _flowing(scene, seed=3, t=0.3):
+def _flowing(scene, seed=3, t=0.05):
+    """A realization ``t`` s after opening: early enough that the packing is dense in every
+    trajectory (a jam and its shake, which can come from 0.15 s on, throw the grains apart)."""
     run = Realization(scene, seed)
     while run.phase == "settling":
         run.advance(1.0)
