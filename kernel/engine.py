@@ -74,8 +74,8 @@ def _new_work(grains, pairs, prm, ist):
     saved: a checkpoint holds the state they are computed from."""
     x = grains[0]
     pair_j = pairs[1]
-    work = (np.empty((x.shape[0], 8)), np.empty(pair_j.shape[0], np.int32),
-            np.empty(pairs[4].shape[0], np.int32), np.empty((pair_j.shape[0], 3), np.int32))
+    work = (np.empty((x.shape[0], 8)), np.empty(pair_j.shape[0], np.uint32),
+            np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32))
     _refresh_work(grains, pairs, prm, ist, work)
     return work
 

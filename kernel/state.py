@@ -155,10 +155,10 @@ def new_state(scene: Scene, seed: int) -> State:
     cap = PAIRS_PER_GRAIN * n + 64
     wcap = WALL_PAIRS_PER_GRAIN * n + 64
     st["pair_start"] = np.zeros(n + 1, np.int64)
-    st["pair_j"] = np.zeros(cap, np.int32)
+    st["pair_j"] = np.zeros(cap, np.uint32)
     st["pair_xi"] = np.zeros((cap if history else 0, 2))
     st["wpair_start"] = np.zeros(n + 1, np.int64)
-    st["wpair_j"] = np.zeros(wcap, np.int32)
+    st["wpair_j"] = np.zeros(wcap, np.uint32)
     st["wpair_xi"] = np.zeros((wcap if history else 0, 2))
     st["wall_base"] = hopper.wall_position.copy()
     st["is_lid"] = hopper.is_lid.copy()
@@ -258,4 +258,8 @@ def load(path: str | os.PathLike) -> tuple[State, dict]:
         attrs = {k: f.attrs[k] for k in f.attrs}
     for key in ("wall_top", "incline_top"):
         st[key] = np.array(st[key])
+    # Checkpoints written before the lists became unsigned hold int32 partners; one dtype
+    # means one compiled specialization of the kernels.
+    for key in ("pair_j", "wpair_j"):
+        st[key] = st[key].astype(np.uint32, copy=False)
     return st, attrs
