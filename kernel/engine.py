@@ -42,11 +42,12 @@ def _record_overlap(overlap, d_min, worst, limit, status):
 def _store_kinematics(x, phi, inv_dt, kin, i):
     """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) into its row of
     the compact kinematics array."""
-    kin[i, 0] = x[i, 0, 0]
-    kin[i, 1] = x[i, 0, 1]
-    kin[i, 2] = x[i, 1, 0] * inv_dt
-    kin[i, 3] = x[i, 1, 1] * inv_dt
-    kin[i, 4] = phi[i, 1] * inv_dt
+    a = i * L.KIN_ROW
+    kin[a + L.K_X] = x[i, 0, 0]
+    kin[a + L.K_Y] = x[i, 0, 1]
+    kin[a + L.K_VX] = x[i, 1, 0] * inv_dt
+    kin[a + L.K_VY] = x[i, 1, 1] * inv_dt
+    kin[a + L.K_OMEGA] = phi[i, 1] * inv_dt
 
 
 @njit(cache=True, error_model="numpy")
@@ -60,8 +61,8 @@ def _refresh_work(grains, pairs, prm, ist, work):
     inv_dt = 1.0 / prm[L.P_DT]
     for i in range(ist[L.S_N]):
         _store_kinematics(x, phi, inv_dt, kin, i)
-        kin[i, 5] = radius[i]
-        kin[i, 6] = inv_mass[i]
+        kin[i * L.KIN_ROW + L.K_RADIUS] = radius[i]
+        kin[i * L.KIN_ROW + L.K_INV_MASS] = inv_mass[i]
         for k in range(pair_start[i], pair_start[i + 1]):
             pair_i[k] = i
         for k in range(wpair_start[i], wpair_start[i + 1]):
@@ -74,7 +75,7 @@ def _new_work(grains, pairs, prm, ist):
     saved: a checkpoint holds the state they are computed from."""
     x = grains[0]
     pair_j = pairs[1]
-    work = (np.empty((x.shape[0], 8)), np.empty(pair_j.shape[0], np.uint32),
+    work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
             np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32))
     _refresh_work(grains, pairs, prm, ist, work)
     return work
@@ -88,18 +89,21 @@ def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_lo
         k = touching[q, 0]
         i = touching[q, 1]
         j = touching[q, 2]
-        dx = kin[i, 0] - kin[j, 0]
-        dy = kin[i, 1] - kin[j, 1]
-        ri = kin[i, 5]
-        rj = kin[j, 5]
+        a = i * L.KIN_ROW
+        b = j * L.KIN_ROW
+        dx = kin[a + L.K_X] - kin[b + L.K_X]
+        dy = kin[a + L.K_Y] - kin[b + L.K_Y]
+        ri = kin[a + L.K_RADIUS]
+        rj = kin[b + L.K_RADIUS]
         sx = 0.0
         sy = 0.0
         if history:
             sx = pair_xi[k, 0]
             sy = pair_xi[k, 1]
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, dx * dx + dy * dy, kin[i, 2] - kin[j, 2], kin[i, 3] - kin[j, 3],
-            ri, rj, kin[i, 4], kin[j, 4], 1.0 / (kin[i, 6] + kin[j, 6]),
+            dx, dy, dx * dx + dy * dy, kin[a + L.K_VX] - kin[b + L.K_VX],
+            kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
+            1.0 / (kin[a + L.K_INV_MASS] + kin[b + L.K_INV_MASS]),
             kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
         if history:
             pair_xi[k, 0] = sx
@@ -165,9 +169,11 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     for k in range(ist[L.S_N_PAIRS]):
         i = pair_i[k]
         j = pair_j[k]
-        dx = kin[i, 0] - kin[j, 0]
-        dy = kin[i, 1] - kin[j, 1]
-        reach = kin[i, 5] + kin[j, 5]
+        a = i * L.KIN_ROW
+        b = j * L.KIN_ROW
+        dx = kin[a + L.K_X] - kin[b + L.K_X]
+        dy = kin[a + L.K_Y] - kin[b + L.K_Y]
+        reach = kin[a + L.K_RADIUS] + kin[b + L.K_RADIUS]
         touches = dx * dx + dy * dy < reach * reach
         touching[n_touching, 0] = k
         touching[n_touching, 1] = i
@@ -193,9 +199,10 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     for k in range(ist[L.S_N_WPAIRS]):
         i = wpair_i[k]
         w = wpair_j[k]
-        ri = kin[i, 5]
-        dx = kin[i, 0] - (wall_base[w, 0] + disp_x)
-        dy = kin[i, 1] - (wall_base[w, 1] + disp_y)
+        a = i * L.KIN_ROW
+        ri = kin[a + L.K_RADIUS]
+        dx = kin[a + L.K_X] - (wall_base[w, 0] + disp_x)
+        dy = kin[a + L.K_Y] - (wall_base[w, 1] + disp_y)
         reach = ri + r_w
         r2 = dx * dx + dy * dy
         if r2 >= reach * reach:
@@ -209,8 +216,8 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
             sx = wpair_xi[k, 0]
             sy = wpair_xi[k, 1]
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, r2, kin[i, 2] - wvx, kin[i, 3] - wvy,
-            ri, r_w, kin[i, 4], 0.0, mass[i],
+            dx, dy, r2, kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
+            ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],
             kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
         if history:
             wpair_xi[k, 0] = sx

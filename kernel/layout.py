@@ -123,3 +123,14 @@ FINISHED = {EMPTY: "empty", UNJAMMABLE: "unjammable", STALLED: "stalled", JAMMED
             TIME_LIMIT: "time_limit"}
 ERRORS = {ERR_NONFINITE: "non-finite", ERR_OVERLAP: "overlap", ERR_ESCAPE: "escape",
           ERR_PAIR_OVERFLOW: "buffer-overflow", ERR_LOG_OVERFLOW: "log-overflow"}
+
+# Rows of the kinematics work array the force passes read (engine.py): flat, KIN_ROW values a
+# grain, so that a row is one cache line and its offset a shift, not a runtime stride.
+K_X = 0       # position, m
+K_Y = 1
+K_VX = 2      # velocity, m/s
+K_VY = 3
+K_OMEGA = 4   # angular velocity, rad/s
+K_RADIUS = 5  # m
+K_INV_MASS = 6  # 1/kg
+KIN_ROW = 8
