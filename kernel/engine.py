@@ -350,7 +350,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     lid = iprm[L.I_LID] == 1
     monitor = iprm[L.I_JAM] == 1 and not lid
     fields = iprm[L.I_FIELDS] == 1 and not lid
-    half_skin2 = (0.5 * prm[L.P_SKIN]) ** 2
+    skin2 = prm[L.P_SKIN] ** 2
     half_outlet = prm[L.P_HALF_OUTLET]
     region_depth = prm[L.P_REGION_DEPTH]
     arch_height = prm[L.P_ARCH_HEIGHT]
@@ -373,7 +373,17 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     force[:] = 0.0
     torque[:] = 0.0
     predicted = False
-    moved2 = 0.0
+    # Bounding box [lo, hi] of the grains' displacements since the last list build (m). Two
+    # displacements differ by at most its diagonal, so while the diagonal (the walls' own
+    # displacement counted in) is below the skin, no pair has closed by a full skin. The usual
+    # test, twice the largest displacement, rebuilds half as often again in a discharge: the
+    # bulk barely moves while the grains below the outlet fall fast (26 -> 17 rebuilds per
+    # 1000 steps of the benchmark). The updates are branches, not min/max: they are rarely
+    # taken once the first grains (sorted bottom up) have set the box.
+    lo_x = 0.0
+    hi_x = 0.0
+    lo_y = 0.0
+    hi_y = 0.0
     while ist[L.S_STEP] < step_stop:
         # Room in every log: one entry per step at most, asked for before the state changes.
         # Fusing is allowed only with room for the next step as well.
@@ -389,7 +399,10 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
 
         n = ist[L.S_N]
         if not predicted:
-            moved2 = 0.0
+            lo_x = math.inf
+            hi_x = -math.inf
+            lo_y = math.inf
+            hi_y = -math.inf
             for i in range(n):
                 if alive[i]:
                     if gear:
@@ -399,14 +412,20 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     _store_kinematics(x, phi, inv_dt, kin, i)
                     ddx = x[i, 0, 0] - x_build[i, 0]
                     ddy = x[i, 0, 1] - x_build[i, 1]
-                    d2 = ddx * ddx + ddy * ddy
-                    if d2 > moved2:
-                        moved2 = d2
+                    if ddx < lo_x:
+                        lo_x = ddx
+                    if ddx > hi_x:
+                        hi_x = ddx
+                    if ddy < lo_y:
+                        lo_y = ddy
+                    if ddy > hi_y:
+                        hi_y = ddy
         predicted = False
-        wall_shift = math.hypot(fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X],
-                                fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y])
-        # A pair can come into contact only after the two together have moved a full skin.
-        if ist[L.S_NEED_REBUILD] == 1 or (math.sqrt(moved2) + wall_shift) ** 2 > half_skin2:
+        wall_dx = fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X]
+        wall_dy = fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y]
+        box_x = max(hi_x, wall_dx) - min(lo_x, wall_dx)
+        box_y = max(hi_y, wall_dy) - min(lo_y, wall_dy)
+        if ist[L.S_NEED_REBUILD] == 1 or box_x * box_x + box_y * box_y > skin2:
             status = rebuild(grains, pairs, walls, prm, iprm, fs, ist)
             if status != L.RUNNING:
                 return status
@@ -421,7 +440,10 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         above_count = 0
         in_hopper = 0
         n_alive = 0
-        next_moved2 = 0.0
+        next_lo_x = math.inf
+        next_hi_x = -math.inf
+        next_lo_y = math.inf
+        next_hi_y = -math.inf
         disp_x = fs[L.F_DISP_X]
         disp_y = fs[L.F_DISP_Y]
         for i in range(n):
@@ -500,15 +522,23 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                 _store_kinematics(x, phi, inv_dt, kin, i)
                 ddx = x[i, 0, 0] - x_build[i, 0]
                 ddy = x[i, 0, 1] - x_build[i, 1]
-                d2 = ddx * ddx + ddy * ddy
-                if d2 > next_moved2:
-                    next_moved2 = d2
+                if ddx < next_lo_x:
+                    next_lo_x = ddx
+                if ddx > next_hi_x:
+                    next_hi_x = ddx
+                if ddy < next_lo_y:
+                    next_lo_y = ddy
+                if ddy > next_hi_y:
+                    next_hi_y = ddy
 
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
         if fuse:
             predicted = True
-            moved2 = next_moved2
+            lo_x = next_lo_x
+            hi_x = next_hi_x
+            lo_y = next_lo_y
+            hi_y = next_hi_y
         ist[L.S_GRAIN_STEPS] += n_alive
         if lid:
             continue

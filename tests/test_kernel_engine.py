@@ -9,7 +9,7 @@ import pytest
 from kernel import KernelError, Realization, Scene, SceneError
 from kernel import layout as L
 from kernel.bench import _copy_state
-from kernel.engine import compute_forces
+from kernel.engine import advance, compute_forces
 from kernel.system import System
 from naive import naive_forces
 
@@ -43,6 +43,35 @@ def test_cell_list_forces_equal_naive_all_pairs(model):
     np.testing.assert_allclose(st["force"][:n], expected_force, rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(st["torque"][:n], expected_torque, rtol=0,
                                atol=1e-12 * scale * 0.01)
+
+
+def test_lists_rebuilt_when_needed_give_the_forces_of_lists_rebuilt_every_step():
+    """The rebuild test (the displacement box's diagonal against the skin) never lets a contact
+    go unlisted: 400 steps of discharge with lists rebuilt only when it says so follow the
+    same trajectory as with lists rebuilt every step, to round-off (a missed contact would
+    show at the micrometre level), while rebuilding several times less often."""
+    run = _flowing(Scene(**SMALL))
+    lazy, eager = _copy_state(run._state), _copy_state(run._state)
+    start = int(lazy["ist"][L.S_STEP])
+    r0 = int(lazy["ist"][L.S_REBUILDS])
+    for step in range(start + 1, start + 401):
+        advance(*lazy.tuples(), step)
+        eager["ist"][L.S_NEED_REBUILD] = 1
+        advance(*eager.tuples(), step)
+    lazy_rebuilds = int(lazy["ist"][L.S_REBUILDS]) - r0
+    assert int(eager["ist"][L.S_REBUILDS]) - r0 == 400
+    assert 2 <= lazy_rebuilds <= 100
+
+    def by_id(st):
+        n = int(st["ist"][L.S_N])
+        alive = st["alive"][:n].astype(bool)
+        ids = st["grain_id"][:n][alive]
+        return dict(zip(ids.tolist(), st["x"][:n, 0][alive]))
+
+    a, b = by_id(lazy), by_id(eager)
+    assert a.keys() == b.keys()
+    drift = max(np.abs(a[k] - b[k]).max() for k in a)
+    assert drift < 1e-9
 
 
 def test_elastic_frictionless_gas_conserves_energy():
