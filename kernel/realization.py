@@ -134,10 +134,9 @@ def default_cache_dir() -> Path:
     return Path.home() / ".cache" / "hopperflow" / "packings"
 
 
-MEASURED_RATE = 1.4e7
+MEASURED_RATE = 2.2e7
 """Kernel speed on one core of the development machines (default scene, Gear, dense discharge),
-grain-steps/s (BENCHMARKS.md), used
-for cost estimates."""
+grain-steps/s (BENCHMARKS.md), used for cost estimates."""
 
 
 def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -> dict[str, float]:

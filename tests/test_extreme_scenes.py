@@ -315,7 +315,7 @@ def test_one_grain_falls_out():
 
 def test_hundred_thousand_grains_are_placed_and_costed():
     """N = 100,000 in the default hopper: a 17 m column, placed clear of each other and of the
-    walls in a fraction of a second; the cost estimate (~2e5 core-seconds) is reported before
+    walls in a fraction of a second; the cost estimate (~3e4 core-seconds) is reported before
     anything runs. The full run is far beyond a test (see the slow test)."""
     from scipy.spatial import cKDTree
 
