@@ -9,6 +9,14 @@ The kernel never raises: it returns a status code (``kernel.layout``), and the P
 finished states into a result and errors into :class:`kernel.realization.KernelError`. Every
 "grow a log" request is made at the start of a step, before the state changes, so the caller
 can enlarge the array and call again without breaking bit-identity.
+
+What makes it fast (measured one change at a time, BENCHMARKS.md): the force loop reads a
+compact, flat kinematics array (one cache line a grain, offsets by shifts) that the corrector
+fills as it goes; it makes flat passes over the pair list instead of nesting a loop over each
+grain's partners (whose exits, like the touch test, the processor mispredicts); indices loaded
+from lists are unsigned, because Numba guards every access through a signed index it cannot
+prove non-negative with a compare-and-add for Python's negative indexing; and the lists are
+rebuilt on a tighter (and still safe) displacement test than the usual one.
 """
 
 import math
@@ -132,7 +140,7 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     partners: the first picks out the pairs that touch (branch-free, and forgets the springs of
     those that do not), the second computes only those. Both the partner-loop exits and the
     touch test (a third of the listed pairs do not touch) were branches the processor could not
-    predict; without them a step of the default scene is about 18 % faster (BENCHMARKS.md).
+    predict; without them a step of the default scene took 55 instead of 67 ns a grain.
     """
     mass = grains[3]
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
