@@ -58,6 +58,32 @@ def _store_kinematics(x, phi, inv_dt, kin, i):
     kin[a + L.K_OMEGA] = phi[i, 1] * inv_dt
 
 
+@njit(cache=True, inline="always")
+def _spring(xi, k, history):
+    """The tangential spring (m) of list entry k; none without history."""
+    if history:
+        return xi[k, 0], xi[k, 1]
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y):
+    """Extend the bounding box [lo, hi] of the displacements since the list build (m) by grain
+    i's. Branches, not min/max: once the first grains (sorted bottom up) have set the box they
+    are rarely taken, and predicted."""
+    ddx = x[i, 0, 0] - x_build[i, 0]
+    ddy = x[i, 0, 1] - x_build[i, 1]
+    if ddx < lo_x:
+        lo_x = ddx
+    if ddx > hi_x:
+        hi_x = ddx
+    if ddy < lo_y:
+        lo_y = ddy
+    if ddy > hi_y:
+        hi_y = ddy
+    return lo_x, hi_x, lo_y, hi_y
+
+
 @njit(cache=True, error_model="numpy")
 def _refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
@@ -103,19 +129,14 @@ def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_lo
         dy = kin[a + L.K_Y] - kin[b + L.K_Y]
         ri = kin[a + L.K_RADIUS]
         rj = kin[b + L.K_RADIUS]
-        sx = 0.0
-        sy = 0.0
-        if history:
-            sx = pair_xi[k, 0]
-            sy = pair_xi[k, 1]
+        sx, sy = _spring(pair_xi, k, history)
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
             dx, dy, dx * dx + dy * dy, kin[a + L.K_VX] - kin[b + L.K_VX],
             kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
             1.0 / (kin[a + L.K_INV_MASS] + kin[b + L.K_INV_MASS]),
             kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
         if history:
-            pair_xi[k, 0] = sx
-            pair_xi[k, 1] = sy
+            pair_xi[k, 0], pair_xi[k, 1] = sx, sy
         force[i, 0] += fx
         force[i, 1] += fy
         force[j, 0] -= fx
@@ -218,18 +239,13 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
                 wpair_xi[k, 0] = 0.0
                 wpair_xi[k, 1] = 0.0
             continue
-        sx = 0.0
-        sy = 0.0
-        if history:
-            sx = wpair_xi[k, 0]
-            sy = wpair_xi[k, 1]
+        sx, sy = _spring(wpair_xi, k, history)
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
             dx, dy, r2, kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
             ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],
             kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
         if history:
-            wpair_xi[k, 0] = sx
-            wpair_xi[k, 1] = sy
+            wpair_xi[k, 0], wpair_xi[k, 1] = sx, sy
         force[i, 0] += fx
         force[i, 1] += fy
         torque[i] -= ri * ncf
@@ -386,8 +402,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     # displacement counted in) is below the skin, no pair has closed by a full skin. The usual
     # test, twice the largest displacement, rebuilds half as often again in a discharge: the
     # bulk barely moves while the grains below the outlet fall fast (26 -> 17 rebuilds per
-    # 1000 steps of the benchmark). The updates are branches, not min/max: they are rarely
-    # taken once the first grains (sorted bottom up) have set the box.
+    # 1000 steps of the benchmark).
     lo_x = 0.0
     hi_x = 0.0
     lo_y = 0.0
@@ -418,16 +433,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     else:
                         verlet_predict(x, phi, i)
                     _store_kinematics(x, phi, inv_dt, kin, i)
-                    ddx = x[i, 0, 0] - x_build[i, 0]
-                    ddy = x[i, 0, 1] - x_build[i, 1]
-                    if ddx < lo_x:
-                        lo_x = ddx
-                    if ddx > hi_x:
-                        hi_x = ddx
-                    if ddy < lo_y:
-                        lo_y = ddy
-                    if ddy > hi_y:
-                        hi_y = ddy
+                    lo_x, hi_x, lo_y, hi_y = _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y)
         predicted = False
         wall_dx = fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X]
         wall_dy = fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y]
@@ -468,24 +474,14 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             if fuse and gear:
                 # One pass over the derivatives, the corrected values held in registers.
                 px, py, sx, sy, spin = gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2)
-            elif fuse:
-                verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
-                px = x[i, 0, 0]
-                py = x[i, 0, 1]
-                sx = x[i, 1, 0]
-                sy = x[i, 1, 1]
-                spin = phi[i, 1]
-                verlet_predict(x, phi, i)
             else:
                 if gear:
                     gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
                 else:
                     verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
-                px = x[i, 0, 0]
-                py = x[i, 0, 1]
-                sx = x[i, 1, 0]
-                sy = x[i, 1, 1]
-                spin = phi[i, 1]
+                px, py, sx, sy, spin = x[i, 0, 0], x[i, 0, 1], x[i, 1, 0], x[i, 1, 1], phi[i, 1]
+                if fuse:  # Verlet
+                    verlet_predict(x, phi, i)
             if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(spin)):
                 return L.ERR_NONFINITE
             qx = px - disp_x
@@ -528,16 +524,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     field_acc[c, 4] += normal_load[i] / (mass[i] * gravity)
             if fuse:
                 _store_kinematics(x, phi, inv_dt, kin, i)
-                ddx = x[i, 0, 0] - x_build[i, 0]
-                ddy = x[i, 0, 1] - x_build[i, 1]
-                if ddx < next_lo_x:
-                    next_lo_x = ddx
-                if ddx > next_hi_x:
-                    next_hi_x = ddx
-                if ddy < next_lo_y:
-                    next_lo_y = ddy
-                if ddy > next_hi_y:
-                    next_hi_y = ddy
+                next_lo_x, next_hi_x, next_lo_y, next_hi_y = _grow_box(
+                    x, x_build, i, next_lo_x, next_hi_x, next_lo_y, next_hi_y)
 
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
