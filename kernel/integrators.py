@@ -1,8 +1,11 @@
 """Time integrators on scaled derivatives, per grain.
 
 Positions are stored as scaled Taylor derivatives ``x[i, k] = Δt^k/k! · d^k r/dt^k`` for
-k = 0..4 ([n, 5, 2]); rotation angles likewise (``phi[i, k]``, [n, 5]). Both integrators use the
+k = 0..4 ([n, 5, 2]); rotations likewise (``phi[i, k]``, [n, 5]). Both integrators use the
 same storage, so velocities are always ``x[i, 1]/Δt`` and accelerations ``2 x[i, 2]/Δt²``.
+The rotation angle itself (``phi[i, 0]``) is not integrated and stays 0: nothing about a disk
+depends on it (LAMMPS's nve/sphere does not track it either), and skipping it is 1-2 % of a
+step; the angular velocity and its derivatives are integrated as usual.
 
 - "gear4": Gear predictor–corrector for second-order equations with derivatives up to the 4th
   (five values). Corrector coefficients (19/90, 3/4, 1, 1/2, 1/12), the set Gear recommends
@@ -31,8 +34,7 @@ def gear_predict(x, phi, i):
         x[i, 1, d] = x1 + 2.0 * x2 + 3.0 * x3 + 4.0 * x4
         x[i, 2, d] = x2 + 3.0 * x3 + 6.0 * x4
         x[i, 3, d] = x3 + 4.0 * x4
-    p0, p1, p2, p3, p4 = phi[i, 0], phi[i, 1], phi[i, 2], phi[i, 3], phi[i, 4]
-    phi[i, 0] = p0 + p1 + p2 + p3 + p4
+    p1, p2, p3, p4 = phi[i, 1], phi[i, 2], phi[i, 3], phi[i, 4]
     phi[i, 1] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
     phi[i, 2] = p2 + 3.0 * p3 + 6.0 * p4
     phi[i, 3] = p3 + 4.0 * p4
@@ -49,7 +51,6 @@ def gear_correct(x, phi, i, ax, ay, alpha, half_dt2):
         x[i, 3, d] += GEAR_C3 * c
         x[i, 4, d] += GEAR_C4 * c
     c = alpha * half_dt2 - phi[i, 2]
-    phi[i, 0] += GEAR_C0 * c
     phi[i, 1] += GEAR_C1 * c
     phi[i, 2] += c
     phi[i, 3] += GEAR_C3 * c
@@ -84,12 +85,10 @@ def gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2):
             py = y0
             sy = y1
     c = alpha * half_dt2 - phi[i, 2]
-    p0 = phi[i, 0] + GEAR_C0 * c
     p1 = phi[i, 1] + GEAR_C1 * c
     p2 = phi[i, 2] + c
     p3 = phi[i, 3] + GEAR_C3 * c
     p4 = phi[i, 4] + GEAR_C4 * c
-    phi[i, 0] = p0 + p1 + p2 + p3 + p4
     phi[i, 1] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
     phi[i, 2] = p2 + 3.0 * p3 + 6.0 * p4
     phi[i, 3] = p3 + 4.0 * p4
@@ -107,7 +106,6 @@ def verlet_predict(x, phi, i):
         x[i, 0, d] += x[i, 1, d]
         x[i, 1, d] += 2.0 * x[i, 2, d] - x[i, 3, d]
     phi[i, 1] += phi[i, 2]
-    phi[i, 0] += phi[i, 1]
     phi[i, 1] += 2.0 * phi[i, 2] - phi[i, 3]
 
 
