@@ -125,4 +125,3 @@ def verlet_correct(x, phi, i, ax, ay, alpha, half_dt2):
     x[i, 2, 0] = new_x
     x[i, 2, 1] = new_y
     phi[i, 2] = new_phi
-

@@ -40,8 +40,10 @@ SHAKE_DIRECTIONS = ("vertical", "horizontal")
 # never settled at δ = 10 or 13 (ωΔt = 0.48) but did at δ = 20 (0.31), nor at e = 0.05 below
 # δ = 40 (γΔt = 0.15); Gear at e = 0.05, δ = 50 (γΔt = 0.18) and
 # Verlet at e = 1e-3, δ = 50 (γΔt = 0.41) were unstable; Gear ran a size ratio of 4 from δ ≈ 40
-# (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit is set below the δ = 20
-# failure (ωΔt = 0.31), conservative for large size ratios.
+# (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit was first set just below
+# the δ = 20 failure (ωΔt = 0.31); at its δ = 21 (0.296) settling turned out to hang on
+# round-off (2 of 8 seeds never settled after a change of summation order), while δ = 22-28
+# settled every seed in 0.5 s, so it is 0.28 (δ ≥ 23 for the default materials).
 STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
