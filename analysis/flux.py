@@ -194,11 +194,15 @@ def fit(ds: xr.Dataset, flux: xr.Dataset | None = None, confidence: float = 0.95
         relative = (V - model(D, *popt)) / sigma
         ss_res = float((relative**2).sum())
         res["relative_scatter"][c] = np.sqrt(ss_res / dof) if dof > 0 else np.nan
-        # Lack of fit: pure error from realizations of the same point.
-        pure = sum(float((((V[owner == p] - m) / m) ** 2).sum()) for p, m in point_mean.items())
+        # Lack of fit: the scaled residuals split into their scatter about each point's mean
+        # (pure error, from realizations of the same point) and the rest. The model varies
+        # within a point (each realization has its own ρ_b and d), so the split is taken on
+        # the residuals, not on the raw fluxes, which keeps it exact and both parts ≥ 0.
+        pure = sum(float(((relative[owner == p] - relative[owner == p].mean()) ** 2).sum())
+                   for p in point_mean)
         dof_pure, dof_lof = V.size - len(point_mean), len(point_mean) - 2
         if dof_pure > 0 and dof_lof > 0 and pure > 0:
-            f_stat = (max(ss_res - pure, 0.0) / dof_lof) / (pure / dof_pure)
+            f_stat = ((ss_res - pure) / dof_lof) / (pure / dof_pure)
             res["lack_of_fit_pvalue"][c] = stats.f.sf(f_stat, dof_lof, dof_pure)
         if widths.size >= 4:
             def power(_, A, k, beta):

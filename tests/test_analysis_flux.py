@@ -85,3 +85,24 @@ def test_lack_of_fit_detected():
     fit = flux.fit(ds)
     assert float(fit["lack_of_fit_pvalue"][0]) < 1e-3
     assert "depart from the law" in str(fit["verdict"].values[0])
+
+
+def test_lack_of_fit_pvalue_is_uniform_when_the_law_holds():
+    """Flux that follows the law, with each realization's bulk density 10 % off its point's
+    (the law holds per realization): the F test's p-value is uniform (mean 1/2, a tenth below
+    0.1). The pure error used to be taken from the raw fluxes, which then carry the density
+    scatter the model explains; the lack-of-fit sum came out negative and p as 1."""
+    pvalues = []
+    for seed in range(200):
+        ds = synthetic.make_campaign(outlet_widths=WIDTHS, wall_angles=(60.0,),
+                                     n_realizations=4, seed=seed)
+        factor = 1.0 + 0.1 * np.random.default_rng(seed).standard_normal(ds["task"].size)
+        ds["bulk_density"][:] = ds["bulk_density"].values * factor
+        ds["mass_flux"][:] = ds["mass_flux"].values * factor
+        pvalues.append(float(flux.fit(ds)["lack_of_fit_pvalue"][0]))
+    pvalues = np.array(pvalues)
+    assert np.isfinite(pvalues).all()
+    # Mean of 200 uniforms: s.d. 0.02; fraction below 0.1: binomial band.
+    assert abs(pvalues.mean() - 0.5) < 0.07
+    low, high = _band(0.1, len(pvalues))
+    assert low <= (pvalues < 0.1).mean() <= high
