@@ -164,7 +164,7 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     predict; without them a step of the default scene took 55 instead of 67 ns a grain.
     """
     mass = grains[3]
-    pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
+    _, pair_j, pair_xi, _, wpair_j, wpair_xi = pairs
     wall_base = walls[0]
     force, torque, normal_load = scratch
     kin, pair_i, wpair_i, touching = work
@@ -259,12 +259,18 @@ def _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
 @njit(cache=True, error_model="numpy")
 def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     """Contact forces and torques on every grain at the current state, through the current
-    lists (for validation and tests; :func:`advance` keeps its work arrays between steps).
-    Returns RUNNING or ERR_OVERLAP."""
+    lists, into ``scratch`` (for validation and tests; :func:`advance` keeps its work arrays
+    between steps). The springs and the overlap record are left as they were: a step would
+    advance them, a look at the forces does not. Returns RUNNING or ERR_OVERLAP."""
     work = _new_work(grains, pairs, prm, ist)
+    pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
+    springs_kept = (pair_start, pair_j, pair_xi.copy(), wpair_start, wpair_j, wpair_xi.copy())
+    worst = fs[L.F_MAX_OVERLAP]
     scratch[0][:] = 0.0
     scratch[1][:] = 0.0
-    return _forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
+    status = _forces(grains, springs_kept, walls, scratch, work, prm, iprm, fs, ist)
+    fs[L.F_MAX_OVERLAP] = worst
+    return status
 
 
 @njit(cache=True, inline="always")
@@ -496,9 +502,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                     x[i, k, 1] = 0.0
                     phi[i, k] = 0.0
                 x[i, 0, 0] = PARK_X + grain_id[i]
-                x_build[i, 0] = x[i, 0, 0]
                 _store_kinematics(x, phi, inv_dt, kin, i)
-                x_build[i, 1] = 0.0
                 continue
             n_alive += 1
             if monitor:

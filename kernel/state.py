@@ -104,9 +104,10 @@ def _parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.
     iprm[L.I_WALL_FRICTION] = int(scene.wall_friction > 0)
     iprm[L.I_HISTORY] = int(scene.tangential_stiffness > 0
                             and (scene.friction > 0 or scene.wall_friction > 0))
-    iprm[L.I_JAM] = int(scene.jam_detection)
+    # Nothing is monitored or accumulated while the lid is closed (settling).
+    iprm[L.I_JAM] = int(scene.jam_detection and not lid_closed)
     iprm[L.I_SHAKING] = int(scene.shaking)
-    iprm[L.I_FIELDS] = int(scene.fields)
+    iprm[L.I_FIELDS] = int(scene.fields and not lid_closed)
     iprm[L.I_MAX_SHAKES] = scene.max_shakes
     iprm[L.I_NCX] = math.ceil(2 * x_hi / cell)
     iprm[L.I_NCY] = math.ceil((y_hi - y_lo) / cell)

@@ -58,8 +58,9 @@ class System:
         prm[L.P_SIDE_X] = np.inf
         prm[L.P_TOP_Y] = np.inf
         prm[L.P_GRAVITY] = gravity
-        iprm[L.I_LID] = 1  # no outflow, no monitor
+        iprm[L.I_LID] = 1  # no outflow, no monitor, no fields
         iprm[L.I_JAM] = 0
+        iprm[L.I_FIELDS] = 0
         st["prm"], st["iprm"] = prm, iprm
         x = np.zeros((n, 5, 2))
         x[:, 0] = position

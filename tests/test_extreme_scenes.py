@@ -269,6 +269,7 @@ def test_stalled_means_nothing_is_left_above_the_opening():
         r = run.run(1.0)
         assert_sound(r, scene)
         jams += r.n_jams
+        assert (r.shakes >= 1).all()  # every jam was shaken, none taken for a stall
         if r.status == "stalled":
             st = run._state
             n = int(st["ist"][L.S_N])
@@ -410,7 +411,7 @@ def _edited(checkpoint, tmp_path, edit):
 def test_grains_put_where_they_cannot_be_stop_the_run_at_once(flowing_checkpoint, tmp_path,
                                                               where, cause):
     """A checkpoint edited by hand: a grain moved onto another (60 % overlap), beside the
-    hopper, 50 m away (outside the cell grid), or to NaN stops within a step with the cause."""
+    hopper, 50 m away (outside the cell grid), or to NaN stops in the first step, with the cause."""
     def edit(x):
         if where == "onto a neighbour":
             x[1, 0] = x[0, 0] + [0.4 * 0.5 * D_L, 0.0]
@@ -426,4 +427,4 @@ def test_grains_put_where_they_cannot_be_stop_the_run_at_once(flowing_checkpoint
     with pytest.raises(KernelError) as info:
         run.advance(0.01)
     assert info.value.cause == cause
-    assert run.time - start <= 2 * run.scene.time_step + 1e-12
+    assert run.time == pytest.approx(start, abs=1e-12)  # the failing step is not counted

@@ -45,22 +45,33 @@ def test_cell_list_forces_equal_naive_all_pairs(model):
                                atol=1e-12 * scale * 0.01)
 
 
-def test_lists_rebuilt_when_needed_give_the_forces_of_lists_rebuilt_every_step():
-    """The rebuild test (the displacement box's diagonal against the skin) never lets a contact
-    go unlisted: 400 steps of discharge with lists rebuilt only when it says so follow the
-    same trajectory as with lists rebuilt every step, to round-off (a missed contact would
-    show at the micrometre level), while rebuilding several times less often."""
+@pytest.mark.parametrize("walls", ["still", "shaken"])
+def test_lists_rebuilt_when_needed_give_the_forces_of_lists_rebuilt_every_step(walls):
+    """The rebuild test (the displacement box's diagonal, the walls' displacement counted in,
+    against the skin) never lets a contact go unlisted: 400 steps of discharge in one call (the
+    fused corrector-predictor path production runs) with lists rebuilt only when it says so
+    follow the trajectory of lists rebuilt every step to round-off (a missed contact would show
+    at the micrometre level), while rebuilding several times less often. "shaken" starts a
+    shake, so the walls move by more than the skin during the 400 steps."""
     run = _flowing(Scene(**SMALL))
-    lazy, eager = _copy_state(run._state), _copy_state(run._state)
+    st = run._state
+    if walls == "shaken":
+        st["ist"][L.S_PHASE] = L.SHAKING
+        st["fs"][L.F_SHAKE_START] = st["ist"][L.S_STEP] * run.scene.time_step
+    lazy, eager = _copy_state(st), _copy_state(st)
     start = int(lazy["ist"][L.S_STEP])
     r0 = int(lazy["ist"][L.S_REBUILDS])
+    advance(*lazy.tuples(), start + 400)
     for step in range(start + 1, start + 401):
-        advance(*lazy.tuples(), step)
         eager["ist"][L.S_NEED_REBUILD] = 1
         advance(*eager.tuples(), step)
+    assert int(lazy["ist"][L.S_STEP]) == int(eager["ist"][L.S_STEP]) == start + 400
     lazy_rebuilds = int(lazy["ist"][L.S_REBUILDS]) - r0
     assert int(eager["ist"][L.S_REBUILDS]) - r0 == 400
     assert 2 <= lazy_rebuilds <= 100
+    if walls == "shaken":
+        wall_travel = abs(lazy["fs"][L.F_DISP_Y])
+        assert wall_travel > run.scene.neighbour_skin * run.scene.small_diameter
 
     def by_id(st):
         n = int(st["ist"][L.S_N])
@@ -72,6 +83,39 @@ def test_lists_rebuilt_when_needed_give_the_forces_of_lists_rebuilt_every_step()
     assert a.keys() == b.keys()
     drift = max(np.abs(a[k] - b[k]).max() for k in a)
     assert drift < 1e-9
+
+
+def test_a_shaken_wall_is_listed_before_it_reaches_a_grain_at_rest():
+    """The walls' displacement is part of the rebuild test: a grain at rest, a skin and a half
+    from a wall particle (not listed), with no gravity; the wall is shaken horizontally
+    (2.5 mm, more than the gap) and must strike it. The grain moves, as in a run whose lists
+    are rebuilt every step; leaving the walls' displacement out of the test misses the contact.
+    """
+    scene = Scene(friction=0.0, wall_friction=0.0, shake_direction="horizontal")
+    skin = scene.neighbour_skin * scene.small_diameter
+    gap = 1.5 * skin
+    r_w = 0.5 * scene.wall_particle_diameter
+    d = scene.large_diameter
+    runs = []
+    for eager in (False, True):
+        system = System(scene, [[r_w + 0.5 * d + gap, 0.0]], [0.0, 0.0], d,
+                        wall_position=[[0.0, 0.0]], gravity=0.0)
+        st = system._state
+        st["iprm"][L.I_LID] = 0          # walls move only without the lid ...
+        st["prm"][L.P_EXIT_Y] = -np.inf  # ... and nothing leaves
+        st["ist"][L.S_PHASE] = L.SHAKING
+        st["fs"][L.F_SHAKE_START] = 0.0
+        steps = int(0.5 * scene.shake_period / scene.time_step)
+        if eager:
+            for step in range(1, steps + 1):
+                st["ist"][L.S_NEED_REBUILD] = 1
+                advance(*st.tuples(), step)
+        else:
+            advance(*st.tuples(), steps)
+        runs.append(st["x"][0, 1, 0] / scene.time_step)
+    lazy_vx, eager_vx = runs
+    assert eager_vx > 0.01  # the wall struck the grain (m/s)
+    assert lazy_vx == pytest.approx(eager_vx, rel=1e-9)
 
 
 def test_elastic_frictionless_gas_conserves_energy():
