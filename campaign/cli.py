@@ -112,6 +112,10 @@ def _plan(args: list[str], argv: list[str]) -> int:
         ns = p.parse_args(args)
     except SystemExit as exc:
         return int(exc.code or 0)
+    for name, value in (("--ranks", ns.ranks), ("--rate", ns.rate)):
+        if value is not None and not value > 0:
+            print(f"campaign plan: error: {name} must be positive, got {value}", file=sys.stderr)
+            return 2
     grid, code = _load_or_exit(ns.grid)
     if grid is None:
         return code

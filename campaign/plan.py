@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from campaign.grid import Grid, load_grid
+from campaign.grid import Grid, GridError, load_grid
 from campaign.history import DONE, FAILED, PENDING, RUNNING, History
 from campaign.store import Store
 
@@ -78,7 +78,11 @@ def print_status(output: Path, failures: bool = False) -> int:
         print(f"campaign status: error: {store.grid_path} not found: is {output} a campaign "
               "output directory?", file=sys.stderr)
         return 2
-    grid = load_grid(store.grid_path)
+    try:
+        grid = load_grid(store.grid_path)
+    except GridError as exc:
+        print(f"campaign status: error: {exc}", file=sys.stderr)
+        return 2
     rows_by_id, info = History.load_rows(store.history_path)
     per_point: dict[int, dict[str, int]] = {p.index: {DONE: 0, RUNNING: 0, FAILED: 0,
                                                       PENDING: 0, "checkpointed": 0}

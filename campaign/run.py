@@ -18,6 +18,7 @@ import contextlib
 import os
 import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,23 @@ def _guarded(comm, body):
         raise
 
 
+def _packing_cache_problem(cache: str | None) -> str | None:
+    """Why the packing cache directory cannot be used, or None. Checked before any work: the
+    kernel writes a packing only after settling it, and a failure then would fail every task."""
+    from kernel.realization import default_cache_dir
+
+    where = Path(cache) if cache else default_cache_dir()
+    name = "--packing-cache" if cache else "the packing cache (HOPPERFLOW_CACHE or the default)"
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=where):
+            pass
+    except OSError as exc:
+        return (f"{name} {str(where)!r} is not a writable directory ({exc.strerror or exc}); "
+                "give --packing-cache a directory this user can write")
+    return None
+
+
 def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
     from campaign.comm import MPIUnavailable, world
 
@@ -82,6 +100,8 @@ def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
         grid = load_grid(options.grid_path)
     except GridError as exc:
         problem = str(exc)
+    if problem is None:
+        problem = _packing_cache_problem(options.packing_cache)
     problems = comm.allgather(problem)
     if any(problems):
         if comm.rank == 0:

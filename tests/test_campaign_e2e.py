@@ -340,6 +340,21 @@ BAD_GRIDS = {
 }
 
 
+def test_unusable_packing_cache_exits_2_before_any_work(tmp_path):
+    """A packing cache that cannot be written is refused up front, naming the option: the
+    kernel writes a packing only after settling it, so finding out then failed every task."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    grid = write_grid(tmp_path)
+    output = tmp_path / "out"
+    result = subprocess.run(command(grid, output, None, "--packing-cache",
+                                    str(blocker / "cache")),
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "--packing-cache" in result.stderr and "not a writable directory" in result.stderr
+    assert not output.exists()
+
+
 @pytest.mark.parametrize("case", list(BAD_GRIDS))
 def test_bad_grid_exits_2_on_every_rank(tmp_path, case):
     text, key = BAD_GRIDS[case]
@@ -360,3 +375,17 @@ def test_bad_grid_exits_2_on_every_rank(tmp_path, case):
     serial = subprocess.run([PYTHON, "-m", "campaign", str(grid)], capture_output=True,
                             text=True, timeout=60)
     assert serial.returncode == 2 and key in serial.stderr
+
+
+def test_plan_and_status_refuse_bad_arguments_with_a_message(tmp_path, capsys):
+    from campaign.cli import main
+
+    grid = write_grid(tmp_path)
+    for option in (["--rate", "0"], ["--ranks", "-2"]):
+        assert main(["plan", str(grid), *option]) == 2
+        assert f"{option[0]} must be positive" in capsys.readouterr().err
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    (stale / "grid.toml").write_text(grid.read_text() + "garbage = [\n")
+    assert main(["status", str(stale)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
