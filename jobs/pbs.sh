@@ -38,6 +38,9 @@ RANKS=$(wc -l < "$PBS_NODEFILE")
 echo "== $(date -u +%FT%TZ) job ${PBS_JOBID} (submission ${SUBMIT}/${MAX_SUBMITS}):" \
      "${NODES} nodes, ${RANKS} ranks, grid ${GRID}"
 
+# A bad grid file fails here, in a second, not after every node has compiled the kernels.
+campaign plan "$GRID" > /dev/null || exit 2
+
 # Compile (or load) the kernels once per node into its local cache.
 mpirun -n "$NODES" --map-by ppr:1:node campaign warm 2>/dev/null \
     || mpirun -n "$NODES" -ppn 1 campaign warm || exit 1
@@ -73,4 +76,7 @@ case $status in
        fi ;;
     *) echo "== campaign stopped with status $status; not resubmitting" ;;
 esac
+# The node-local Numba cache goes with the job (as in slurm.sh).
+mpirun -n "$NODES" --map-by ppr:1:node rm -rf "$NUMBA_CACHE_DIR" 2>/dev/null \
+    || mpirun -n "$NODES" -ppn 1 rm -rf "$NUMBA_CACHE_DIR" || true
 exit $status

@@ -47,6 +47,9 @@ MAX_SUBMITS=${HOPPERFLOW_MAX_SUBMITS:-20}
 echo "== $(date -u +%FT%TZ) job ${SLURM_JOB_ID} (submission ${SUBMIT}/${MAX_SUBMITS}):" \
      "${SLURM_NNODES} nodes, ${SLURM_NTASKS} ranks, grid ${GRID}"
 
+# A bad grid file fails here, in a second, not after every node has compiled the kernels.
+campaign plan "$GRID" > /dev/null || exit 2
+
 # Compile (or load) the kernels once per node into its local cache.
 srun --ntasks-per-node=1 --ntasks="${SLURM_NNODES}" campaign warm || exit 1
 
