@@ -36,6 +36,11 @@ def _curve_label(pts: xr.Dataset, members) -> str:
     return ", ".join(part for part in text.split(", ") if not part.startswith("D ="))
 
 
+def _level(ds: xr.Dataset) -> str:
+    """The confidence level the intervals of ``ds`` were computed at, as "95 %"."""
+    return f"{100 * float(ds.attrs.get('confidence', 0.95)):g} %"
+
+
 def _colours(n):
     return [_CMAP(x) for x in np.linspace(0.05, 0.85, max(n, 1))]
 
@@ -81,7 +86,7 @@ def survival_curves(ds: xr.Dataset, surv: xr.Dataset, members, km_of) -> Figure:
     ax.set_xlabel("survival time t (s)")
     ax.set_ylabel("fraction of survival times > t")
     ax.set_title("Survival-time distribution, " + _curve_label(pts, members)
-                 + "\nsteps: Kaplan–Meier (band: 95 %); dashed: exp(−t/τ̂), censored MLE",
+                 + f"\nsteps: Kaplan–Meier (band: {_level(surv)}); dashed: exp(−t/τ̂), censored MLE",
                  fontsize=10)
     if drawn:
         ax.legend(fontsize=8)
@@ -116,7 +121,7 @@ def mean_survival(surv: xr.Dataset) -> Figure:
     ax.set_yscale("log")
     ax.set_xlabel("outlet width D (cm)")
     ax.set_ylabel("mean survival time τ (s)")
-    ax.set_title("Mean survival time (bars: exact 95 % interval)", fontsize=10)
+    ax.set_title(f"Mean survival time (bars: exact {_level(surv)} interval)", fontsize=10)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3, which="both")
     return fig
@@ -141,7 +146,7 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
         zero = (p == 0) & np.isfinite(high)
         if zero.any():
             ax.plot(shown[zero], high[zero], "v", color=colour, markersize=9,
-                    label=f"{label}: no jams (95 % upper bound)")
+                    label=f"{label}: no jams ({_level(points)} upper bound)")
         grid = np.linspace(D.min(), D.max(), 100)
         for law, style in styles.items():
             if np.isfinite(fit["intercept"].sel(law=law).values[c]):
@@ -160,7 +165,8 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
         ax.set_ylim(seen.min() / 3, seen.max() * 3)
     ax.set_xlabel("outlet width D (cm)")
     ax.set_ylabel("jam probability per grain discharged")
-    ax.set_title("Jam probability (bars: exact 95 %); dotted: one jam per hopper-full",
+    ax.set_title(f"Jam probability (bars: exact {_level(points)}); dotted: one jam per "
+                 "hopper-full",
                  fontsize=10)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3, which="both")
@@ -208,7 +214,7 @@ def jam_rate(rate: xr.Dataset, max_panels: int = 12) -> Figure:
     if with_jams:
         axes.flat[0].legend(fontsize=7)
     fig.suptitle("Jam rate against " + ("elapsed time" if axis == "time" else "grains remaining")
-                 + " (bars: exact 95 %)", fontsize=10)
+                 + f" (bars: exact {_level(rate)})", fontsize=10)
     return fig
 
 
@@ -221,9 +227,11 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
         label = _curve_label(flux, members)
         D = flux["outlet_width"].values[members]
         V = flux["mass_flux"].values[members]
-        se = flux["mass_flux_se"].values[members]
-        ax.errorbar(100 * D, 1e3 * V, yerr=1e3 * 1.96 * np.nan_to_num(se), fmt="o",
-                    color=colour, capsize=3, label=label)
+        # The bootstrap interval at the report's confidence, as computed in analysis.flux.
+        bars = np.nan_to_num(np.vstack([V - flux["mass_flux_low"].values[members],
+                                        flux["mass_flux_high"].values[members] - V]))
+        ax.errorbar(100 * D, 1e3 * V, yerr=1e3 * bars, fmt="o", color=colour, capsize=3,
+                    label=label)
         C, k = float(fit["C"].values[c]), float(fit["k"].values[c])
         if np.isfinite(C):
             rho = np.nanmean(flux["bulk_density"].values[members])
@@ -233,12 +241,12 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
                     label=f"Beverloo C = {C:.3g}, k = {k:.3g}")
             model = beverloo(D, C, k, flux["bulk_density"].values[members],
                              flux["mean_diameter"].values[members])
-            res.errorbar(100 * D, (V - model) / model * 100, yerr=1.96 * 100 * se / model,
+            res.errorbar(100 * D, (V - model) / model * 100, yerr=100 * bars / model,
                          fmt="o", color=colour, capsize=3)
     res.axhline(0, color="grey", linewidth=0.8)
     ax.set_ylabel("mass flux V (g s⁻¹)")
     ax.set_title("Mass flux and 2D Beverloo fit V = C ρ_b √g (D − k d)^{3/2}\n"
-                 "(bars: 95 % from realization bootstrap; ρ_b, d measured)", fontsize=10)
+                 f"(bars: {_level(flux)} from realization bootstrap; ρ_b, d measured)", fontsize=10)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     res.set_xlabel("outlet width D (cm)")
@@ -248,7 +256,8 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
 
 
 def beverloo_k(fit: xr.Dataset) -> Figure:
-    """k(θ) (and C(θ)) with 95 % error bars, one series per value of the other axes."""
+    """k(θ) (and C(θ)) with error bars at the fit's confidence, one series per value of the
+    other axes."""
     fig = Figure(figsize=(8, 3.8), layout="constrained")
     ax_k, ax_c = fig.subplots(1, 2)
     others = [n for n in fit.coords if n not in ("curve", "wall_angle")
@@ -267,10 +276,10 @@ def beverloo_k(fit: xr.Dataset) -> Figure:
                         label=label)
     ax_k.set_xlabel("wall angle θ (°)")
     ax_k.set_ylabel("Beverloo k")
-    ax_k.set_title("k(θ) (bars: 95 %)", fontsize=10)
+    ax_k.set_title(f"k(θ) (bars: {_level(fit)})", fontsize=10)
     ax_c.set_xlabel("wall angle θ (°)")
     ax_c.set_ylabel("Beverloo C")
-    ax_c.set_title("C(θ) (bars: 95 %)", fontsize=10)
+    ax_c.set_title(f"C(θ) (bars: {_level(fit)})", fontsize=10)
     for ax in (ax_k, ax_c):
         ax.grid(alpha=0.3)
         if others:      # one series per value of the other axes: say which is which

@@ -203,7 +203,8 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         page.table(report_dir, "jam_probability", tables.flat(prob_points, [
             "n_realizations", "n_jams", "grains_discharged", "jam_probability",
             "jam_probability_low", "jam_probability_high", "jams_per_hopper"]),
-            "Jam probability per grain discharged (exact 95 % bounds)")
+            "Jam probability per grain discharged (exact "
+            f"{100 * prob_points.attrs['confidence']:g} % bounds)")
         page.table(report_dir, "jam_probability_fits", _jamprob_frame(prob_fit),
                    "Poisson GLM fits, x = D/d: exponential p = exp(α − a x), gaussian "
                    "p = exp(α − b x²); D* where one jam per hopper-full is expected")

@@ -204,3 +204,20 @@ def test_a_failing_section_is_reported_and_the_rest_written(tmp_path, monkeypatc
     assert "deliberately broken" in (out / "errors.txt").read_text(encoding="utf-8")
     assert (out / "figures" / "mass_flux.png").exists()         # later sections still ran
     assert (out / "figures" / "convergence.png").exists()
+
+
+def test_figures_state_the_confidence_their_bars_were_computed_at():
+    from analysis import figures, flux, synthetic
+
+    ds = synthetic.make_campaign(outlet_widths=(0.028, 0.034, 0.04, 0.046), wall_angles=(60.0,),
+                                 n_realizations=4, seed=1)
+    points = flux.per_point(ds, confidence=0.9)
+    fig = figures.flux_beverloo(points, flux.fit(ds, points, confidence=0.9))
+    title = fig.axes[0].get_title()
+    assert "90 %" in title and "95 %" not in title
+    # The bars are the bootstrap interval computed at that level.
+    bars = fig.axes[0].containers[0][2][0].get_segments()
+    low_high = np.array([[seg[0][1], seg[1][1]] for seg in bars]) / 1e3
+    np.testing.assert_allclose(np.sort(low_high, axis=1),
+                               np.column_stack([points["mass_flux_low"].values,
+                                                points["mass_flux_high"].values]), rtol=1e-12)
