@@ -102,7 +102,8 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
         ``law`` (``exponential``, ``gaussian``): ``intercept`` α, ``coefficient`` (a or b,
         per diameter or per diameter²) with ``_se``, their covariance ``cov_ab``, ``aic``,
         ``delta_aic`` (law's AIC minus the best), ``lr_vs_full`` and ``lr_pvalue`` (against
-        α + β₁x + β₂x²), ``dispersion``, ``critical_width`` D* (m) with ``_low``/``_high``
+        α + β₁x + β₂x²; χ²(1), or F(1, n − 3) on lr/φ when that model's counts are
+        over-dispersed, φ > 1), ``dispersion``, ``critical_width`` D* (m) with ``_low``/``_high``
         and ``critical_width_diameters`` (D*/d); per curve ``n_jams``, ``hopper_grains``,
         ``preferred_law`` and ``verdict``. Attribute ``diameter`` is the d used (m).
     """
@@ -160,7 +161,14 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
             res["dispersion"][c, l] = f.dispersion
             if full is not None and full.converged:
                 lr = max(2 * (full.loglik - f.loglik), 0.0)
-                res["lr_vs_full"][c, l], res["lr_pvalue"][c, l] = lr, stats.chi2.sf(lr, 1)
+                res["lr_vs_full"][c, l] = lr
+                # Over-dispersed counts (Pearson dispersion φ > 1 in the larger model): the
+                # quasi-likelihood F test, lr/φ against F(1, n − 3); otherwise χ²(1).
+                phi, dof_full = full.dispersion, counts.size - 3
+                if np.isfinite(phi) and phi > 1 and dof_full > 0:
+                    res["lr_pvalue"][c, l] = stats.f.sf(lr / phi, 1, dof_full)
+                else:
+                    res["lr_pvalue"][c, l] = stats.chi2.sf(lr, 1)
             d_star, low, high = _critical_width(f, power, np.log(hopper[c]), z)
             res["critical_width"][c, l] = d_star * diameter
             res["critical_width_low"][c, l] = low * diameter
