@@ -55,6 +55,7 @@ from bench.options import scene_overrides
 from bench.lammps import (PAIR_STYLES, choose_pair_style, grain_state, import_lammps,
                           lammps_parameters, setup_lammps)
 from kernel import layout as L
+from kernel.geometry import rim_mask
 from kernel.measurements import steady_mass_flux
 from kernel.packing import default_cache_dir
 from kernel.realization import KernelError, Realization
@@ -265,6 +266,7 @@ def discharge_lammps(state: dict[str, np.ndarray], scene: Scene, *, chunk: float
         state["position"], state["velocity"], state["diameter"], state["wall_position"],
         scene.wall_particle_diameter, grain_angular_velocity=state["angular_velocity"],
         exit_y=exit_y, clip_normal=True, pair_style=pair_style,
+        rim=rim_mask(state["wall_position"], scene),
         skin=scene.neighbour_skin * scene.small_diameter, **lammps_parameters(scene))
     monitor = None
     try:
@@ -691,7 +693,8 @@ def main(argv: list[str] | None = None) -> int:
         for scene in scenes:
             choose_pair_style(a.pair_style, normal_damping=scene.normal_damping,
                               wall_normal_damping=scene.wall_normal_damping,
-                              friction=scene.friction, wall_friction=scene.wall_friction)
+                              friction=scene.friction, wall_friction=scene.wall_friction,
+                              rim_friction=scene.rim_friction if scene.rim_length > 0 else None)
     except (SceneError, ValueError) as exc:
         print(f"campaign crosscheck: error: {exc}", file=sys.stderr)
         return 2

@@ -55,6 +55,7 @@ class Candidate:
 
 _WALL_CALL = "ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],"
 
+
 CANDIDATES = {
     "base": Candidate("the scene as given (today's default walls: d_l particles, touching)"),
     "unclipped_normal": Candidate(
@@ -83,8 +84,8 @@ CANDIDATES = {
     "wall_kinetic_friction": Candidate(
         "no tangential spring on grain–wall contacts (viscous friction capped at μ_w F_n)",
         edits=(("forces.py",
-                "            kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)",
-                "            kn, 0.0, gamma_w, mu_w, 0.0, 0.0, dt, wall_friction, False, "
+                "            kn, kt, gamma_w, mu_c, sx, sy, dt, wall_friction, history, wall_damped)",
+                "            kn, 0.0, gamma_w, mu_c, 0.0, 0.0, dt, wall_friction, False, "
                 "wall_damped)"),)),
     "spinning_walls": Candidate(
         "wall particles fixed in place but free to spin (disks of the wall diameter, the "
@@ -110,6 +111,15 @@ CANDIDATES = {
                ("state.py", """    st["wall_base"] = st["wall_base"][keep].copy()""",
                 """    kept = st["wall_base"][keep][:, :2]
     st["wall_base"] = np.ascontiguousarray(np.hstack([kept, np.zeros((len(kept), 2))]))"""))),
+    "rim_frictionless": Candidate(
+        "μ = 0 on the two rim particles only, μ_w elsewhere",
+        overrides={"rim_length": 1e-4, "rim_friction": 0.0}),
+    "outlet_frictionless": Candidate(
+        "μ = 0 on the wall particles within 1.6 cm of a rim centre (3 a side), μ_w elsewhere",
+        overrides={"rim_length": 0.016, "rim_friction": 0.0}),
+    "frictionless_but_outlet": Candidate(
+        "μ_w = 0 except on the wall particles within 1.6 cm of a rim centre (μ = 0.8 there)",
+        overrides={"wall_friction": 0.0, "rim_length": 0.016, "rim_friction": 0.8}),
     "wall_frictionless": Candidate("μ_w = 0", overrides={"wall_friction": 0.0}),
     "wall_friction_0.4": Candidate("μ_w = 0.4", overrides={"wall_friction": 0.4}),
     "wall_restitution_0.9": Candidate("e_w = 0.9", overrides={"wall_restitution": 0.9}),

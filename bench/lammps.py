@@ -91,6 +91,8 @@ from kernel.scene import GRAVITY, Scene, disk_mass
 
 GRAIN_TYPE = 1
 WALL_TYPE = 2
+RIM_TYPE = 3
+"""The outlet's rim particles, when the scene gives them their own friction (rim_length > 0)."""
 
 PAIR_STYLES = ("auto", "gran/hooke/history", "granular")
 ACCELERATORS = ("none", "omp")
@@ -163,12 +165,15 @@ def _f(value) -> str:
 
 
 def choose_pair_style(pair_style: str, *, normal_damping: float, wall_normal_damping: float,
-                      friction: float, wall_friction: float) -> str:
-    """Resolve ``"auto"``: gran/hooke/history when walls have the grains' coefficients."""
+                      friction: float, wall_friction: float, rim_friction=None) -> str:
+    """Resolve ``"auto"``: gran/hooke/history when walls (and the rim, when it has particles
+    of its own: ``rim_friction`` not None) have the grains' coefficients."""
     if pair_style not in PAIR_STYLES:
         raise ValueError(f"pair_style must be one of {PAIR_STYLES}, got {pair_style!r}")
     same = (math.isclose(normal_damping, wall_normal_damping, rel_tol=1e-12, abs_tol=0.0)
-            and math.isclose(friction, wall_friction, rel_tol=1e-12, abs_tol=0.0))
+            and math.isclose(friction, wall_friction, rel_tol=1e-12, abs_tol=0.0)
+            and (rim_friction is None
+                 or math.isclose(friction, rim_friction, rel_tol=1e-12, abs_tol=0.0)))
     if pair_style == "auto":
         return "gran/hooke/history" if same else "granular"
     if pair_style == "gran/hooke/history" and not same:
@@ -182,7 +187,8 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
                  *, density, thickness, normal_stiffness, tangential_stiffness, normal_damping,
                  wall_normal_damping, friction, wall_friction, time_step, gravity=GRAVITY,
                  skin=None, exit_y=None, grain_angular_velocity=None, pair_style="auto",
-                 clip_normal=False, log_file=None, box=None, accelerator="none"):
+                 clip_normal=False, log_file=None, box=None, accelerator="none", rim=None,
+                 rim_friction=None):
     """Build the scene in a new LAMMPS instance; return ``(lmp, info)``.
 
     ``lmp`` is ready to ``run``; close it with ``lmp.close()``. ``info`` holds the pair style
@@ -207,9 +213,14 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
         gomega = np.zeros(n)
     else:
         gomega = np.broadcast_to(np.asarray(grain_angular_velocity, dtype=float), (n,)).copy()
+    rim = np.zeros(nw, bool) if rim is None else np.asarray(rim, dtype=bool).reshape(nw)
+    has_rim = bool(rim.any())
+    if has_rim and rim_friction is None:
+        raise ValueError("rim particles given without rim_friction")
     style = choose_pair_style(pair_style, normal_damping=normal_damping,
                               wall_normal_damping=wall_normal_damping, friction=friction,
-                              wall_friction=wall_friction)
+                              wall_friction=wall_friction,
+                              rim_friction=rim_friction if has_rim else None)
     if accelerator not in ACCELERATORS:
         raise ValueError(f"accelerator must be one of {ACCELERATORS}, got {accelerator!r}")
     if accelerator == "omp" and style != "gran/hooke/history":
@@ -273,10 +284,11 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
         cmd(f"boundary {xbound} {ybound} p")
         cmd("comm_modify vel yes")
         cmd(f"region simbox block {_f(xlo)} {_f(xhi)} {_f(ylo)} {_f(yhi)} -0.5 0.5")
-        cmd("create_box 2 simbox")
+        cmd(f"create_box {RIM_TYPE if has_rim else WALL_TYPE} simbox")
 
         ids = np.arange(1, n + nw + 1, dtype=np.int64)
-        types = np.concatenate([np.full(n, GRAIN_TYPE), np.full(nw, WALL_TYPE)]).astype(int)
+        types = np.concatenate([np.full(n, GRAIN_TYPE),
+                                np.where(rim, RIM_TYPE, WALL_TYPE)]).astype(int)
         x3 = np.zeros((n + nw, 3))
         x3[:n, :2] = gpos
         if nw:
@@ -309,7 +321,7 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
             raise RuntimeError("LAMMPS per-atom masses do not match the disk masses")
 
         cmd(f"group grains type {GRAIN_TYPE}")
-        cmd(f"group walls type {WALL_TYPE}")
+        cmd(f"group walls type {WALL_TYPE}" + (f" {RIM_TYPE}" if has_rim else ""))
 
         kn, kt, gn, gw = (float(normal_stiffness), float(tangential_stiffness),
                           float(normal_damping), float(wall_normal_damping))
@@ -321,8 +333,12 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
         else:
             cmd(f"pair_style granular{suffix}")
             limit = " limit_damping" if clip_normal else ""
-            for pair, damp, mu in (("1 1", gn, friction), ("1 2", gw, wall_friction),
-                                   ("2 2", gw, wall_friction)):
+            coeffs = [("1 1", gn, friction), ("1 2", gw, wall_friction),
+                      ("2 2", gw, wall_friction)]
+            if has_rim:  # wall-wall pairs are excluded below; their coefficients are unused
+                coeffs += [("1 3", gw, rim_friction), ("2 3", gw, wall_friction),
+                           ("3 3", gw, wall_friction)]
+            for pair, damp, mu in coeffs:
                 cmd(f"pair_coeff {pair} hooke {_f(kn)} {_f(damp)} tangential linear_history "
                     f"{_f(kt)} 0.5 {_f(mu)} damping mass_velocity{limit}")
 
@@ -330,6 +346,9 @@ def setup_lammps(grain_position, grain_velocity, grain_diameter, wall_position, 
         cmd("neigh_modify delay 0 every 1 check yes")
         if nw:
             cmd(f"neigh_modify exclude type {WALL_TYPE} {WALL_TYPE}")
+            if has_rim:
+                cmd(f"neigh_modify exclude type {WALL_TYPE} {RIM_TYPE}")
+                cmd(f"neigh_modify exclude type {RIM_TYPE} {RIM_TYPE}")
         cmd(f"timestep {_f(time_step)}")
         cmd("fix integrate grains nve/sphere disc")
         if nw:
@@ -427,7 +446,8 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
                wall_normal_damping, friction, wall_friction, time_step, n_steps,
                gravity=GRAVITY, warmup_steps=200, skin=None, exit_y=None,
                grain_angular_velocity=None, pair_style="auto", clip_normal=False,
-               repeats=1, log_file=None, box=None, accelerator="none") -> dict[str, Any]:
+               repeats=1, log_file=None, box=None, accelerator="none", rim=None,
+               rim_friction=None) -> dict[str, Any]:
     """Time ``n_steps`` of the scene in LAMMPS on one core, after ``warmup_steps``.
 
     Parameters (SI units)
@@ -441,6 +461,8 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
     normal_damping, wall_normal_damping : γ_n between grains and grain-wall (1/s);
         the tangential dashpot is γ_n/2 on the reduced mass.
     friction, wall_friction : Coulomb μ between grains and grain-wall.
+    rim, rim_friction : [nw] bool, the wall particles of the outlet's rim (atom type 3), and
+        their μ with grains (None: no rim of its own; :func:`kernel.geometry.rim_mask`).
     time_step : Δt (s). n_steps : timed steps. warmup_steps : untimed steps before.
     gravity : g (m/s²), along −y. skin : neighbour skin (m), default 0.25 × smallest d.
     exit_y : grains whose centre falls below this y are removed (None: keep all).
@@ -488,7 +510,7 @@ def run_lammps(grain_position, grain_velocity, grain_diameter, wall_position, wa
             wall_friction=wall_friction, time_step=time_step, gravity=gravity, skin=skin,
             exit_y=exit_y, grain_angular_velocity=grain_angular_velocity,
             pair_style=pair_style, clip_normal=clip_normal, log_file=log_file, box=box,
-            accelerator=accelerator)
+            accelerator=accelerator, rim=rim, rim_friction=rim_friction)
         try:
             if warmup_steps:
                 lmp.command(f"run {warmup_steps} post no")
@@ -567,7 +589,8 @@ def dense_pile(n_grains=8750, width=0.43, small_diameter=0.00602, large_diameter
 def lammps_parameters(scene: Scene) -> dict[str, float]:
     """The keyword arguments of :func:`setup_lammps` and :func:`run_lammps` that carry the
     physics of ``scene`` (SI units): disk density and thickness, k_n, k_t, γ_n between grains
-    and grain–wall, μ between grains and grain–wall, the time step and gravity. The one place
+    and grain–wall, μ between grains, grain–wall and grain–rim, the time step and gravity (the
+    rim particles themselves, :func:`kernel.geometry.rim_mask`, go with the wall positions). The one place
     where a Scene becomes LAMMPS parameters: the benchmark, the script and the tests use it."""
     return {
         "density": scene.density, "thickness": scene.thickness,
@@ -575,6 +598,7 @@ def lammps_parameters(scene: Scene) -> dict[str, float]:
         "tangential_stiffness": scene.tangential_stiffness,
         "normal_damping": scene.normal_damping, "wall_normal_damping": scene.wall_normal_damping,
         "friction": scene.friction, "wall_friction": scene.wall_friction,
+        "rim_friction": scene.rim_friction,
         "time_step": scene.time_step, "gravity": GRAVITY,
     }
 

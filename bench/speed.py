@@ -146,6 +146,8 @@ def lammps_inputs(run: Realization) -> dict:
     (grains, wall particles, physics) into LAMMPS, with fixed boundaries: the hopper's walls
     hold every grain sideways and the discharge does not lift any above the walls' top, so the
     box is known in advance and LAMMPS never re-sizes or re-bins it (ylo is the exit line)."""
+    from kernel.geometry import rim_mask
+
     from .lammps import lammps_parameters
 
     st = run.state
@@ -166,6 +168,7 @@ def lammps_inputs(run: Realization) -> dict:
         grain_angular_velocity=(st["phi"][:n, 1][alive] / dt).copy(),
         grain_diameter=(2 * st["radius"][:n][alive]).copy(),
         wall_position=walls, wall_diameter=scene.wall_particle_diameter,
+        rim=rim_mask(walls, scene),
         **lammps_parameters(scene), exit_y=-scene.exit_depth, clip_normal=True, box=box)
 
 
@@ -203,7 +206,8 @@ def lammps_best(inputs: dict, small_diameter: float, scan_steps: int, warmup_ste
     from .lammps import ACCELERATORS, choose_pair_style
 
     pair_style = choose_pair_style("auto", **{k: inputs[k] for k in (
-        "normal_damping", "wall_normal_damping", "friction", "wall_friction")})
+        "normal_damping", "wall_normal_damping", "friction", "wall_friction")},
+        rim_friction=inputs["rim_friction"] if inputs["rim"].any() else None)
     # OPENMP has only gran/hooke/history/omp (no granular/omp).
     tried = ACCELERATORS if pair_style == "gran/hooke/history" else ("none",)
     styles = interleave({a: (lambda a=a: lammps_window(inputs, scan_steps, warmup_steps,

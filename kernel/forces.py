@@ -11,6 +11,7 @@ from numba import njit
 
 from . import layout as L
 from .contacts import contact_force
+from .geometry import on_rim
 
 
 @njit(cache=True, inline="always")
@@ -136,6 +137,9 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     gamma_w = prm[L.P_GAMMA_W]
     mu = prm[L.P_MU]
     mu_w = prm[L.P_MU_W]
+    mu_rim = prm[L.P_MU_RIM]
+    rim_x = prm[L.P_RIM_X]
+    rim_length = prm[L.P_RIM_LENGTH]
     r_w = prm[L.P_WALL_RADIUS]
     limit = prm[L.P_OVERLAP_LIMIT]
     friction = iprm[L.I_FRICTION] == 1
@@ -200,10 +204,13 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
                 wpair_xi[k, 1] = 0.0
             continue
         sx, sy = _spring(wpair_xi, k, history)
+        # The outlet's edge has its own friction (MODEL.md leaves the rim open; docs/model.md).
+        rim = on_rim(wall_base[w, 0], wall_base[w, 1], rim_x, rim_length, r_w)
+        mu_c = mu_rim if rim else mu_w
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
             dx, dy, r2, kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
             ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],
-            kn, kt, gamma_w, mu_w, sx, sy, dt, wall_friction, history, wall_damped)
+            kn, kt, gamma_w, mu_c, sx, sy, dt, wall_friction, history, wall_damped)
         if history:
             wpair_xi[k, 0], wpair_xi[k, 1] = sx, sy
         force[i, 0] += fx

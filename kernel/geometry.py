@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .scene import Scene
 
@@ -49,6 +50,24 @@ def _row(start, end, spacing: float) -> np.ndarray:
     n = max(1, math.ceil(length / spacing - 1e-9)) + 1
     s = np.linspace(0.0, 1.0, n)[:, None]
     return start + s * (end - start)
+
+
+@njit(cache=True, inline="always")
+def on_rim(x, y, rim_x, rim_length, wall_radius):
+    """Whether the wall particle centred at (x, y) (m) belongs to the outlet's rim: within
+    ``rim_length`` of a rim particle's centre (±rim_x, 0), rim_x = D/2 + r_w, and not inside
+    the opening (the lid's particles lie at |x| <= rim_x − spacing and are never rim)."""
+    bx = abs(x) - rim_x
+    return bx > -1e-3 * wall_radius and bx * bx + y * y < rim_length * rim_length
+
+
+def rim_mask(wall_position: np.ndarray, scene: Scene) -> np.ndarray:
+    """[n_wall] bool: which wall particles are rim (:func:`on_rim`, the kernel's own rule)."""
+    r_w = 0.5 * scene.wall_particle_diameter
+    rim_x = 0.5 * scene.outlet_width + r_w
+    return np.array([on_rim.py_func(x, y, rim_x, scene.rim_length, r_w)
+                     for x, y in np.asarray(wall_position, dtype=float).reshape(-1, 2)],
+                    dtype=bool)
 
 
 def incline_top(scene: Scene) -> float:

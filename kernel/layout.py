@@ -40,7 +40,10 @@ P_FIELD_Y_LO = 29
 P_ARCH_HEIGHT = 30  # height of the column over the opening searched for an arch, m
 P_SIDE_X = 31       # |x| beyond this (side-wall centre line) is an escape, m
 P_TOP_Y = 32        # y above this is an escape, m
-N_PRM = 33
+P_RIM_X = 33        # |x| of the rim particles' centres, D/2 + r_w, m
+P_RIM_LENGTH = 34   # wall particles within this of a rim centre have μ_rim, m
+P_MU_RIM = 35
+N_PRM = 36
 
 # --- iprm: integer parameters ----------------------------------------------------------------
 I_INTEGRATOR = 0    # 0 gear4, 1 verlet

@@ -132,6 +132,13 @@ class Scene:
     """Normal restitution e_w between a grain and a wall particle, in (0, 1]."""
     wall_friction: float = 0.8
     """Friction coefficient μ_w between a grain and a wall particle (≥ 0)."""
+    rim_length: float = 0.0
+    """Length of the outlet's edge, m: the wall particles whose centres lie within this
+    distance of a rim particle's centre (the rim particle itself included) form the rim and
+    touch grains with :attr:`rim_friction` instead of μ_w. 0: no rim, every wall particle has
+    μ_w."""
+    rim_friction: float = 0.8
+    """Friction coefficient between a grain and a rim particle (≥ 0); see :attr:`rim_length`."""
     friction_model: str = "static"
     """"static": Cundall–Strack spring, k_t = tangential_stiffness_ratio · k_n;
     "kinetic": viscous friction only, k_t = 0 (no tangential history)."""
@@ -426,6 +433,9 @@ def _validate(s: Scene) -> None:
              f"must be in (0, 1], got {s.wall_restitution!r}")
     _require(s.friction >= 0.0, "friction", f"must be >= 0, got {s.friction!r}")
     _require(s.wall_friction >= 0.0, "wall_friction", f"must be >= 0, got {s.wall_friction!r}")
+    _require(s.rim_friction >= 0.0, "rim_friction", f"must be >= 0, got {s.rim_friction!r}")
+    _require(s.rim_length >= 0.0, "rim_length",
+             f"must be >= 0 m (0: no rim of its own), got {s.rim_length!r}")
     _require(0.0 <= s.poisson_ratio < 1.0, "poisson_ratio",
              f"must be in [0, 1), got {s.poisson_ratio!r}")
     _require(s.tangential_stiffness_ratio > 0.0, "tangential_stiffness_ratio",

@@ -74,6 +74,9 @@ def parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.n
     prm[L.P_GAMMA_W] = damping_rate(e_w, scene.contact_time)
     prm[L.P_MU] = scene.friction
     prm[L.P_MU_W] = scene.wall_friction
+    prm[L.P_RIM_X] = 0.5 * scene.outlet_width + r_w
+    prm[L.P_RIM_LENGTH] = scene.rim_length
+    prm[L.P_MU_RIM] = scene.rim_friction
     prm[L.P_GRAVITY] = GRAVITY
     prm[L.P_SKIN] = skin
     prm[L.P_WALL_RADIUS] = r_w
@@ -104,9 +107,10 @@ def parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.n
 
     iprm[L.I_INTEGRATOR] = L.GEAR4 if scene.integrator == "gear4" else L.VERLET
     iprm[L.I_FRICTION] = int(scene.friction > 0)
-    iprm[L.I_WALL_FRICTION] = int(scene.wall_friction > 0)
+    wall_friction = scene.wall_friction > 0 or (scene.rim_length > 0 and scene.rim_friction > 0)
+    iprm[L.I_WALL_FRICTION] = int(wall_friction)
     iprm[L.I_HISTORY] = int(scene.tangential_stiffness > 0
-                            and (scene.friction > 0 or scene.wall_friction > 0))
+                            and (scene.friction > 0 or wall_friction))
     # Nothing is monitored or accumulated while the lid is closed (settling).
     iprm[L.I_JAM] = int(scene.jam_detection and not lid_closed)
     iprm[L.I_SHAKING] = int(scene.shaking)

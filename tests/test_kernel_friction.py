@@ -28,14 +28,18 @@ def _incline(angle_deg):
 
 
 def _slide(angle_deg, friction, rolling, integrator="gear4", settle=0.03, measure=0.08,
-           model="static"):
+           model="static", **scene_extra):
     wall, along, normal = _incline(angle_deg)
-    scene = Scene(friction=friction, wall_friction=friction, integrator=integrator,
-                  wall_particle_diameter=WALL_D, friction_model=model)
-    # Start resting on the surface with the static overlap.
+    scene = Scene(**{"friction": friction, "wall_friction": friction, "integrator": integrator,
+                     "wall_particle_diameter": WALL_D, "friction_model": model, **scene_extra})
+    # Start resting on the surface with the static overlap. With a rim, the wall particle is
+    # put where the outlet's right rim particle sits, (D/2 + r_w, 0).
+    origin = np.array([0.5 * (scene.outlet_width + WALL_D), 0.0]) - wall[0] \
+        if scene.rim_length > 0 else np.zeros(2)
+    wall = [wall[0] + origin]
     sink = scene.grain_mass(D_L) * GRAVITY * math.cos(math.radians(angle_deg)) / (
         scene.normal_stiffness)
-    start = (0.5 * D_L - sink) * normal
+    start = origin + (0.5 * D_L - sink) * normal
     system = System(scene, [start], [[0.0, 0.0]], [D_L], wall_position=wall,
                     lock_rotation=not rolling)
     dt = scene.time_step
@@ -80,6 +84,19 @@ def test_block_slides_above_coulomb_threshold():
     """Rotation locked, tan θ = 0.70 > μ = 0.5: a = g (sin θ − μ cos θ) within 1 %."""
     accel, _, _ = _slide(35.0, 0.5, rolling=False)
     assert accel == pytest.approx(incline_acceleration(35.0, 0.5, rolling=False), rel=0.01)
+
+
+def test_block_slides_on_the_rim_with_the_rim_friction():
+    """The rim particle has μ_rim, not μ_w: rotation locked, tan θ = 0.70, μ_w = 0.8 would
+    hold the block, μ_rim = 0.3 lets it slide at g (sin θ − 0.3 cos θ) within 1 %."""
+    accel, _, _ = _slide(35.0, 0.8, rolling=False, rim_length=0.01, rim_friction=0.3)
+    assert accel == pytest.approx(incline_acceleration(35.0, 0.3, rolling=False), rel=0.01)
+
+
+def test_frictionless_rim_with_frictional_walls():
+    """μ_rim = 0 on the rim while μ_w = 0.8 elsewhere: the block slides freely, g sin θ."""
+    accel, _, _ = _slide(20.0, 0.8, rolling=False, rim_length=0.01, rim_friction=0.0)
+    assert accel == pytest.approx(incline_acceleration(20.0, 0.0, rolling=False), rel=0.01)
 
 
 def test_kinetic_model_cannot_hold_a_block():

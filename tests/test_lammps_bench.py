@@ -152,6 +152,23 @@ def test_sticking_oblique_impact_checks_tangential_spring_and_disk_inertia(style
     assert abs(vx - _sphere_vx(u0, GAMMA, r, scene)) > 5e-2 * abs(vx)
 
 
+def test_rim_particles_take_the_rim_friction():
+    """The same oblique impact on a rim particle (atom type 3) with μ_rim = 0 leaves v_x and
+    the spin untouched, while μ_w = 10⁴ on the wall particle beside it would change v_x by
+    a third (the test above): the rim's friction is its own."""
+    u0, v0 = 0.005, 0.05
+    scene = SCENE.replace(friction=1e4, wall_friction=1e4, rim_friction=0.0, rim_length=0.01)
+    walls = [[0.0, 0.0], [10 * D, 0.0]]
+    state, info = run_state(
+        int(2 * TAU / FINE_DT), [[0.0, D + 1e-7]], [[u0, -v0]], [D], walls, D,
+        rim=[True, False], **params(scene, time_step=FINE_DT, gravity=0.0))
+    assert info["pair_style"] == "granular"
+    assert any(c.startswith("pair_coeff 1 3 ") and c.split()[10] == "0.0"
+               for c in info["commands"]), info["commands"]
+    assert state["velocity"][0, 0] == pytest.approx(u0, rel=1e-2)  # the tilt of F_n: 0.3 %
+    assert abs(state["angular_velocity"][0]) < 1e-9
+
+
 def _sphere_vx(u0, gamma, r, scene):
     from scipy.linalg import expm
 
