@@ -22,6 +22,7 @@ import math
 import os
 import sys
 import tempfile
+import textwrap
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -57,6 +58,13 @@ TABLE_4 = [
 ]
 TABLE_4_SCENE = {"wall_angle": 45.0, "restitution": 0.5, "friction": 0.8,
                  "wall_restitution": 0.5, "wall_friction": 0.8}
+
+
+def _title(table: int, seeds: list[int], overrides: list[str]) -> str:
+    scene = ("θ = 60°, D = 4.5 cm, walls e_w = 0.8, μ_w = 0.5" if table == 2
+             else "θ = 45°, e = e_w = 0.5, μ = μ_w = 0.8")
+    extra = f"; {', '.join(overrides)}" if overrides else ""
+    return f"Table {table}: {scene}; N = 8,750; seeds {','.join(map(str, seeds))}{extra}"
 
 
 def rows_of(table: int) -> list[dict]:
@@ -105,6 +113,46 @@ def summarise(row: dict, runs: list[dict]) -> dict:
             "runs": runs}
 
 
+def plot(table: list[dict], number: int, path: str, title: str) -> None:
+    """Published against measured empty time per row: against D for Table 4 (with the Beverloo
+    curve through the paper's points as a guide), one bar pair per row for Table 2."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    here = np.array([e["empty_time_mean"] for e in table])
+    sd = np.array([e["empty_time_sd"] for e in table])
+    sd = np.where(np.isfinite(sd), sd, 0.0)
+    paper = np.array([e["published"] for e in table])
+    if number == 4:
+        width = np.array([float(e["label"].split()[2]) for e in table])
+        order = np.argsort(width)
+        ax.fill_between(width[order], 0.95 * paper[order], 1.05 * paper[order], color="0.88",
+                        label="published ± 5 %")
+        ax.plot(width, paper, "o", color="k", mfc="none", ms=7, label="Kondic (2014), Table 4")
+        ax.errorbar(width, here, yerr=sd, fmt="s", color="#d62728", ms=5, capsize=3,
+                    label="hopperflow (mean ± s.d. over seeds)")
+        for x, y, e in zip(width, here, table):
+            ax.annotate(f"{100 * e['difference']:+.0f} %", (x, y), textcoords="offset points",
+                        xytext=(6, 4), fontsize=8, color="#d62728")
+        ax.set_xlabel("outlet width D (cm)")
+    else:
+        x = np.arange(len(table))
+        ax.bar(x - 0.2, paper, 0.4, color="0.7", label="Kondic (2014), Table 2")
+        ax.bar(x + 0.2, here, 0.4, yerr=sd, color="#d62728", capsize=3, label="hopperflow")
+        ax.set_xticks(x)
+        ax.set_xticklabels([e["label"].replace(", ", "\n") for e in table], fontsize=8)
+        ax.set_ylim(0.0, 1.25 * max(np.nanmax(paper), np.nanmax(here)))
+    ax.set_ylabel("empty time, shaking excluded (s)")
+    ax.set_title("\n".join(textwrap.wrap(title, 90)), fontsize=8)
+    ax.legend(fontsize=8, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.paper",
                                 description=__doc__.split("\n\n")[0])
@@ -112,6 +160,9 @@ def main(argv=None) -> int:
     p.add_argument("--rows", default="all",
                    help="comma list of row numbers (1-based, in the paper's order), or 'all'")
     p.add_argument("--seeds", default="1", help="comma list of seeds for every row")
+    p.add_argument("--single-seeds", type=int, default=None, metavar="K",
+                   help="rows the paper ran once get only the first K of --seeds "
+                        "(default: all of them)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="scene override for every row (repeatable; VALUE as in a grid file)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
@@ -119,7 +170,17 @@ def main(argv=None) -> int:
     p.add_argument("--cache", default=None,
                    help="packing cache directory (default: a temporary one)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON last")
+    p.add_argument("--plot", metavar="FILE.png", help="published against measured empty times")
+    p.add_argument("--replot", metavar="FILE.json",
+                   help="redraw --plot from a --json output of an earlier run (no runs)")
     args = p.parse_args(argv)
+    if args.replot:
+        if not args.plot:
+            p.error("--replot needs --plot FILE.png")
+        saved = json.loads(Path(args.replot).read_text().strip().splitlines()[-1])
+        plot(saved["rows"], saved["table"], args.plot, _title(saved["table"], saved["seeds"],
+                                                             saved["set"]))
+        return 0
 
     rows = rows_of(args.table)
     if args.rows != "all":
@@ -148,7 +209,15 @@ def main(argv=None) -> int:
         p.error(str(exc))
     cache = args.cache or tempfile.mkdtemp(prefix="paper-packings-")
 
-    tasks = [(k, seed) for k in range(len(rows)) for seed in seeds]
+    if args.single_seeds is not None and args.single_seeds < 1:
+        p.error(f"--single-seeds: must be >= 1, got {args.single_seeds}")
+
+    def seeds_of(row: dict) -> list[int]:
+        if row["paper_realizations"] == 1 and args.single_seeds is not None:
+            return seeds[:args.single_seeds]
+        return seeds
+
+    tasks = [(k, seed) for k in range(len(rows)) for seed in seeds_of(rows[k])]
     # The longest discharges (narrow outlets) first, so that the pool's last minutes are short.
     tasks.sort(key=lambda t: rows[t[0]]["published"], reverse=True)
     results: dict[int, list[dict]] = {k: [] for k in range(len(rows))}
@@ -175,6 +244,8 @@ def main(argv=None) -> int:
         sd = f" ± {e['empty_time_sd']:.2f}" if math.isfinite(e["empty_time_sd"]) else ""
         print(f"{e['label']:22s} {e['published']:8.2f} {e['empty_time_mean']:8.2f}{sd:8s} "
               f"{100 * e['difference']:+6.1f}% {e['mass_flux_mean']:10.4f} {e['n_jams_mean']:5.1f}")
+    if args.plot:
+        plot(table, args.table, args.plot, _title(args.table, seeds, args.set))
     if args.json:
         print(json.dumps({"table": args.table, "seeds": seeds, "set": args.set, "rows": table}))
     return 0

@@ -60,3 +60,37 @@ def test_shake_study_counts_what_the_run_logged():
     assert effects["shakes_per_jam"] == pytest.approx(len(res.shake_start) / res.n_jams)
     assert 0.0 <= effects["cleared_by_one_shake"] <= 1.0
     assert effects["energy_added_J"][0] > 0.0
+
+
+def test_paper_rows_are_the_published_tables():
+    from bench.paper import rows_of
+
+    table4 = rows_of(4)
+    assert [r["published"] for r in table4] == [34.45, 30.44, 27.83, 25.25, 22.82, 17.27, 15.76,
+                                                14.52]
+    assert {r["overrides"]["wall_angle"] for r in table4} == {45.0}
+    table2 = rows_of(2)
+    assert len(table2) == 8 and {r["overrides"]["wall_friction"] for r in table2} == {0.5}
+    with pytest.raises(ValueError, match="tables here are 2 and 4"):
+        rows_of(3)
+
+
+def test_paper_comparison_runs_and_refuses_bad_rows(tmp_path, capsys):
+    import json
+
+    from bench.paper import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--table", "4", "--rows", "9"])
+    assert exc.value.code == 2
+    assert "rows 1..8" in capsys.readouterr().err
+    code = main(["--table", "4", "--rows", "8", "--seeds", "1", "--jobs", "1",
+                 "--set", "n_grains=60", "--set", "hopper_width=0.08",
+                 "--cache", str(tmp_path), "--json", "--plot", str(tmp_path / "t4.png")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    row = out["rows"][0]
+    assert row["runs"][0]["status"] == "empty"
+    # 60 grains empty a 8 cm hopper in a fraction of the published 14.5 s
+    assert 0.0 < row["empty_time_mean"] < 3.0 and row["difference"] < -0.5
+    assert (tmp_path / "t4.png").stat().st_size > 10_000
