@@ -56,9 +56,13 @@ def _row(start, end, spacing: float) -> np.ndarray:
 def on_rim(x, y, rim_x, rim_length, wall_radius):
     """Whether the wall particle centred at (x, y) (m) belongs to the outlet's rim: within
     ``rim_length`` of a rim particle's centre (±rim_x, 0), rim_x = D/2 + r_w, and not inside
-    the opening (the lid's particles lie at |x| <= rim_x − spacing and are never rim)."""
+    the opening (the lid's particles lie at |x| <= rim_x − spacing and are never rim). No rim
+    when rim_length = 0."""
     bx = abs(x) - rim_x
-    return bx > -1e-3 * wall_radius and bx * bx + y * y < rim_length * rim_length
+    # The rim row's last particle lies at rim_length exactly: a quarter of a wall radius more
+    # keeps it rim whatever the round-off, and no wall particle is that close behind it.
+    reach = rim_length + 0.25 * wall_radius if rim_length > 0.0 else 0.0
+    return bx > -1e-3 * wall_radius and bx * bx + y * y < reach * reach
 
 
 def rim_mask(wall_position: np.ndarray, scene: Scene) -> np.ndarray:
@@ -85,7 +89,19 @@ def build_hopper(scene: Scene, fill_top: float) -> Hopper:
     y_incline = incline_top(scene)
     wall_top = fill_top + WALL_MARGIN * scene.large_diameter
 
-    right_incline = _row((half_outlet + r_w, 0.0), (x_side, y_incline), spacing)
+    rim = np.array([half_outlet + r_w, 0.0])
+    top = np.array([x_side, y_incline])
+    incline_length = float(np.hypot(*(top - rim)))
+    rim_end = min(scene.rim_length, incline_length)
+    if rim_end > 0.0 and scene.rim_particle_spacing != scene.wall_particle_spacing:
+        # The rim, the outlet's edge, is its own row: its own spacing, then the wall's.
+        junction = rim + (top - rim) * (rim_end / incline_length)
+        rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
+        right_incline = _row(rim, junction, rim_spacing)
+        if rim_end < incline_length:
+            right_incline = np.vstack([right_incline, _row(junction, top, spacing)[1:]])
+    else:
+        right_incline = _row(rim, top, spacing)
     right_side = _row((x_side, y_incline), (x_side, wall_top), spacing)[1:]
     right = np.vstack([right_incline, right_side])
     left = right * np.array([-1.0, 1.0])

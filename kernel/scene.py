@@ -139,6 +139,9 @@ class Scene:
     μ_w."""
     rim_friction: float = 0.8
     """Friction coefficient between a grain and a rim particle (≥ 0); see :attr:`rim_length`."""
+    rim_particle_spacing: float = 1.0
+    """Centre-to-centre distance of the rim's particles along the inclined wall, in wall-particle
+    diameters (a smaller one makes the outlet's edge smoother than the wall)."""
     friction_model: str = "static"
     """"static": Cundall–Strack spring, k_t = tangential_stiffness_ratio · k_n;
     "kinetic": viscous friction only, k_t = 0 (no tangential history)."""
@@ -411,7 +414,8 @@ def _validate(s: Scene) -> None:
                 "large_diameter", "thickness", "density", "youngs_modulus",
                 "steps_per_collision", "max_time", "shake_period", "sample_interval",
                 "field_window", "settle_speed", "max_settle_time", "exit_depth",
-                "neighbour_skin", "overlap_limit", "wall_particle_spacing"):
+                "neighbour_skin", "overlap_limit", "wall_particle_spacing",
+                "rim_particle_spacing"):
         value = getattr(s, key)
         _require(value > 0, key, f"must be > 0, got {value!r}")
     _require(0.0 <= s.wall_angle < 90.0, "wall_angle",

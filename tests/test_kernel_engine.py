@@ -325,7 +325,8 @@ def test_fields_are_accumulated_only_when_asked(jamming_run):
     ("restitution", 0.0, "(0, 1]"), ("restitution", 1.5, "(0, 1]"), ("friction", -0.1, ">= 0"),
     ("outlet_width", 0.0, "> 0"), ("wall_angle", 90.0, "[0, 90)"), ("n_grains", 0, "at least 1"),
     ("steps_per_collision", 3.0, "steps_per_collision ≥"), ("integrator", "rk4", "'gear4'"),
-    ("friction_model", "sticky", "'static'"),
+    ("friction_model", "sticky", "'static'"), ("rim_friction", -0.5, ">= 0"),
+    ("rim_length", -0.01, ">= 0"), ("rim_particle_spacing", 0.0, "> 0"),
 ])
 def test_invalid_scene_is_refused_naming_the_key(key, value, allowed):
     with pytest.raises(SceneError) as info:
@@ -384,3 +385,33 @@ def test_shake_profile_displacement_and_velocity(profile):
 def test_unknown_shake_profile_is_refused_naming_the_key():
     with pytest.raises(SceneError, match="shake_profile"):
         Scene(shake_profile="square")
+
+
+@pytest.mark.parametrize("angle", [0.0, 45.0, 60.0])
+def test_rim_is_its_own_row_at_the_outlet_edge(angle):
+    """The rim: the wall particles within rim_length of each rim centre, at the rim's own
+    spacing, on the wall side (never the lid); outside it the wall is as without a rim."""
+    from kernel.geometry import build_hopper, rim_mask
+
+    plain = Scene(wall_angle=angle, outlet_width=0.027, hopper_width=0.12)
+    scene = plain.replace(rim_length=0.024, rim_friction=0.0, rim_particle_spacing=0.5)
+    hopper = build_hopper(scene, 0.1)
+    rim = rim_mask(hopper.wall_position, scene)
+    assert not (rim & hopper.is_lid).any()
+    right = hopper.wall_position[rim & (hopper.wall_position[:, 0] > 0)]
+    rim_x = 0.5 * scene.outlet_width + 0.5 * scene.wall_particle_diameter
+    reach = np.hypot(right[:, 0] - rim_x, right[:, 1])
+    gaps = np.diff(np.sort(reach))
+    assert reach.min() == 0.0 and reach.max() == pytest.approx(0.024)
+    assert gaps.max() <= 0.5 * scene.wall_particle_diameter + 1e-12
+    assert rim.sum() == 2 * len(right)
+    # Beyond the rim the inclined wall goes on at the wall's own spacing.
+    theta = np.radians(angle)
+    along = hopper.wall_position @ np.array([np.cos(theta), np.sin(theta)])
+    on_incline = (~rim & ~hopper.is_lid & (hopper.wall_position[:, 0] > 0)
+                  & (hopper.wall_position[:, 1] <= hopper.incline_top + 1e-12))
+    steps = np.diff(np.sort(along[on_incline]))
+    spacing = scene.wall_particle_spacing * scene.wall_particle_diameter
+    assert len(steps) >= 2 and steps.max() <= spacing + 1e-12 and steps.min() > 0.6 * spacing
+    plain_hopper = build_hopper(plain, 0.1)
+    assert rim_mask(plain_hopper.wall_position, plain).sum() == 0
