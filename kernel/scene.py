@@ -132,14 +132,14 @@ class Scene:
     """Normal restitution e_w between a grain and a wall particle, in (0, 1]."""
     wall_friction: float = 0.8
     """Friction coefficient μ_w between a grain and a wall particle (≥ 0)."""
-    rim_length: float = 0.0
+    rim_length: float = 0.024
     """Length of the outlet's edge, m: the wall particles whose centres lie within this
     distance of a rim particle's centre (the rim particle itself included) form the rim and
     touch grains with :attr:`rim_friction` instead of μ_w. 0: no rim, every wall particle has
     μ_w."""
-    rim_friction: float = 0.8
+    rim_friction: float = 0.0
     """Friction coefficient between a grain and a rim particle (≥ 0); see :attr:`rim_length`."""
-    rim_particle_spacing: float = 1.0
+    rim_particle_spacing: float = 0.5
     """Centre-to-centre distance of the rim's particles along the inclined wall, in wall-particle
     diameters (a smaller one makes the outlet's edge smoother than the wall)."""
     friction_model: str = "static"
