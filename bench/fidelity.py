@@ -15,7 +15,7 @@ change only what happens after opening start from the baseline's settled packing
 seed, so that a difference is the candidate's and not the packing's.
 
     python -m bench.fidelity --candidates base,wall_frictionless --outlet-width 0.027,0.045 \
-        --wall-angle 45 --n-grains 4000 --seeds 1,2 --json
+        --wall-angle 45 --n-grains 4000 --seeds 1,2 --set rim_length=0 --json
 
 Flux estimator: mass of the grains that left in [t_start, t_end] over that window less the
 time the flow was stopped within it (each jam's start to the end of its last shake).
@@ -57,7 +57,9 @@ _WALL_CALL = "ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],"
 
 
 CANDIDATES = {
-    "base": Candidate("the scene as given (today's default walls: d_l particles, touching)"),
+    "base": Candidate("the scene as given (the study of docs/validation.md passes "
+                      "--set rim_length=0: the walls before the calibration, d_l particles "
+                      "touching, no rim of their own)"),
     "unclipped_normal": Candidate(
         "normal force not clipped at zero (F_n may pull while the overlap closes, as in the "
         "2014 paper's F_n = k x − γ m̄ v_n); Coulomb cap μ|F_n|",
@@ -113,13 +115,14 @@ CANDIDATES = {
     st["wall_base"] = np.ascontiguousarray(np.hstack([kept, np.zeros((len(kept), 2))]))"""))),
     "rim_frictionless": Candidate(
         "μ = 0 on the two rim particles only, μ_w elsewhere",
-        overrides={"rim_length": 1e-4, "rim_friction": 0.0}),
+        overrides={"rim_length": 1e-4, "rim_friction": 0.0, "rim_particle_spacing": 1.0}),
     "outlet_frictionless": Candidate(
         "μ = 0 on the wall particles within 1.6 cm of a rim centre (3 a side), μ_w elsewhere",
-        overrides={"rim_length": 0.016, "rim_friction": 0.0}),
+        overrides={"rim_length": 0.016, "rim_friction": 0.0, "rim_particle_spacing": 1.0}),
     "frictionless_but_outlet": Candidate(
         "μ_w = 0 except on the wall particles within 1.6 cm of a rim centre (μ = 0.8 there)",
-        overrides={"wall_friction": 0.0, "rim_length": 0.016, "rim_friction": 0.8}),
+        overrides={"wall_friction": 0.0, "rim_length": 0.016, "rim_friction": 0.8,
+                   "rim_particle_spacing": 1.0}),
     "wall_frictionless": Candidate("μ_w = 0", overrides={"wall_friction": 0.0}),
     "wall_friction_0.4": Candidate("μ_w = 0.4", overrides={"wall_friction": 0.4}),
     "wall_restitution_0.9": Candidate("e_w = 0.9", overrides={"wall_restitution": 0.9}),

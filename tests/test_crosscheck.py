@@ -138,7 +138,7 @@ def test_relative_difference_propagates_both_standard_errors():
 PINNED = dict(wall_particle_diameter=0.0077, wall_particle_spacing=1.0, exit_depth=0.03,
               restitution=0.5, friction=0.8, wall_restitution=0.5, wall_friction=0.8,
               tangential_stiffness_ratio=0.8, collision_time=8.0e-4, steps_per_collision=50.0,
-              integrator="gear4")
+              integrator="gear4", rim_length=0.0)
 SMALL = Scene(n_grains=400, hopper_width=0.12, outlet_width=0.045, wall_angle=60.0,
               jam_detection=True, shaking=False, **PINNED)
 
