@@ -9,15 +9,9 @@ cost, it does not remove it; a packing shared by several grid points is counted 
 the cost of that point's result on its own; ``settle_wall_time`` for tasks without it), one core
 per task. This shows whether more realizations are worth their cost and how many are still needed.
 
-Headline statistics and their relative standard errors:
-
-- ``mean_survival`` (censored exponential MLE) and ``jam_probability`` (jams per grain): both
-  are a Poisson count n over an exposure, relative error 1/√n;
-- ``mass_flux`` and ``empty_time``: sample means over realizations, s/(√r · mean).
-
-The realizations needed for a target relative error ε follow from the 1/√r law:
-r_needed = r (e_r/ε)², with e_r the current relative error; the extra core-hours are
-(r_needed − r) times the mean cost of a realization at that point.
+The headline statistics, their relative standard errors, the 1/√r law behind "realizations
+needed" and the cost of a realization are those of :mod:`analysis.precision` (their one home,
+shared with the adaptive scheduler, :mod:`campaign.adaptive`).
 """
 
 from __future__ import annotations
@@ -25,25 +19,14 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from . import data
+from . import data, precision
 
-STATISTICS = ("mean_survival", "jam_probability", "mass_flux", "empty_time")
+STATISTICS = precision.STATISTICS
 
 
 def _relative_errors(ds: xr.Dataset, tasks: np.ndarray) -> dict[str, float]:
-    out = {}
-    n_jams = ds["n_jams"].values[tasks].sum()
-    poisson = 1 / np.sqrt(n_jams) if n_jams > 0 else np.nan
-    out["mean_survival"] = poisson
-    out["jam_probability"] = poisson
-    for name in ("mass_flux", "empty_time"):
-        values = ds[name].values[tasks].astype(float)
-        values = values[np.isfinite(values)]
-        if values.size >= 2 and values.mean() != 0:
-            out[name] = values.std(ddof=1) / np.sqrt(values.size) / abs(values.mean())
-        else:
-            out[name] = np.nan
-    return out
+    return precision.relative_errors(ds["n_jams"].values[tasks], ds["mass_flux"].values[tasks],
+                                     ds["empty_time"].values[tasks])
 
 
 def _ordered_tasks(ds, point):
@@ -52,16 +35,12 @@ def _ordered_tasks(ds, point):
 
 
 def _cost_hours(ds, tasks):
-    wall = np.nan_to_num(ds["wall_time"].values[tasks].astype(float))
-    settle = np.full(len(tasks), np.nan)
-    # The packing's own settling cost first; tasks written before it was recorded fall back
-    # to this task's settling time (0 for a cached packing: an undercount).
-    for name in ("packing_settle_wall_time", "settle_wall_time"):
-        if name in ds:
-            missing = ~np.isfinite(settle)
-            settle[missing] = ds[name].values[tasks].astype(float)[missing]
-    settle = np.nan_to_num(settle)
-    return (wall + settle) / 3600.0
+    def column(name):
+        return ds[name].values[tasks] if name in ds else np.full(len(tasks), np.nan)
+
+    return precision.realization_core_seconds(
+        column("wall_time"), column("packing_settle_wall_time"),
+        column("settle_wall_time")) / 3600.0
 
 
 def history(ds: xr.Dataset) -> xr.Dataset:
@@ -126,8 +105,7 @@ def plan(ds: xr.Dataset, target: float = 0.05) -> xr.Dataset:
             rel[i] = [errors[s] for s in STATISTICS]
     with np.errstate(invalid="ignore", divide="ignore"):
         per_real = np.where(n_real > 0, spent / n_real, np.nan)
-        needed = np.ceil(n_real[:, None] * (rel / target) ** 2)
-        needed = np.maximum(needed, n_real[:, None])
+        needed = precision.realizations_needed(n_real[:, None], rel, target)
         more = needed - n_real[:, None]
         more_hours = more * per_real[:, None]
     out = xr.Dataset(coords={**pts.coords, "statistic": list(STATISTICS)})

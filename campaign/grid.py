@@ -7,6 +7,8 @@ A grid file has three parts (SI units, angles in degrees)::
     [grid]                      # axes; the grid is their Cartesian product
     # or several [[grid]] tables: the grid is the union of their products; a [[grid]] table
     # may set its own `realizations = N` (e.g. single runs of a few large outlets)
+    [target]                    # optional: an adaptive campaign (campaign.adaptive); the
+                                # allocator then chooses the realizations per point
 
 Everything is checked here, before any simulation: unknown keys, wrong types, out-of-range
 values (by building every point's :class:`kernel.scene.Scene`), empty axes and duplicate points.
@@ -52,7 +54,7 @@ CAMPAIGN_KEYS: dict[str, tuple[type, Any, str]] = {
                                       "> 0 (other ranks use chunks of at least 0.2 s)"),
 }
 REQUIRED_CAMPAIGN_KEYS = ("realizations", "seed")
-TOP_LEVEL_KEYS = ("campaign", "scene", "grid")
+TOP_LEVEL_KEYS = ("campaign", "scene", "grid", "target")
 MAX_SEED = 2**63
 
 
@@ -97,6 +99,7 @@ class Point:
     axes: tuple[str, ...]
     source: str
     realizations: int
+    """Realizations of a fixed grid; of an adaptive one, the minimum every point runs first."""
 
     @property
     def params_dict(self) -> dict[str, Any]:
@@ -153,22 +156,32 @@ class Grid:
     scene: tuple[tuple[str, Any], ...]
     points: tuple[Point, ...]
     axes: tuple[str, ...]
+    target: Any = None
+    """The :class:`campaign.adaptive.Target` of an adaptive campaign, else None."""
 
     @property
     def sha256(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
-    def tasks(self) -> list[Task]:
-        """Every realization of every point, in grid order (point, then realization)."""
-        out = []
-        for point in self.points:
-            for r in range(point.realizations):
-                seed = realization_seed(self.settings.seed, point.params_dict, r)
-                identity = _canonical({"scene": point.scene_dict, "realization": r,
-                                       "seed": seed})
-                task_id = hashlib.sha256(identity.encode()).hexdigest()[:20]
-                out.append(Task(task_id, point.index, r, seed, point.params, point.scene))
-        return out
+    @property
+    def adaptive(self) -> bool:
+        return self.target is not None
+
+    def task(self, point: int, realization: int) -> Task:
+        """Realization ``realization`` of point ``point``: its seed and id depend on the
+        point's parameters and the index only, so it is the same task whenever it is made."""
+        p = self.points[point]
+        seed = realization_seed(self.settings.seed, p.params_dict, realization)
+        identity = _canonical({"scene": p.scene_dict, "realization": realization, "seed": seed})
+        task_id = hashlib.sha256(identity.encode()).hexdigest()[:20]
+        return Task(task_id, p.index, realization, seed, p.params, p.scene)
+
+    def tasks(self, counts: Mapping[int, int] | None = None) -> list[Task]:
+        """Every realization of every point, in grid order (point, then realization):
+        ``point.realizations`` per point, or ``counts[point]`` where given (the realizations an
+        adaptive campaign has handed out)."""
+        return [self.task(point.index, r) for point in self.points
+                for r in range((counts or {}).get(point.index, point.realizations))]
 
     def varying(self) -> tuple[str, ...]:
         """Scene parameters that take more than one value over the grid, in axis order."""
@@ -249,8 +262,9 @@ class _Locator:
 
 
 # --- loading --------------------------------------------------------------------------------------
-def load_grid(path: str | Path) -> Grid:
-    """Read and validate a grid file; raise :class:`GridError` on the first problem."""
+def load_grid(path: str | Path, target_overrides: Mapping[str, Any] | None = None) -> Grid:
+    """Read and validate a grid file; raise :class:`GridError` on the first problem.
+    ``target_overrides`` ([target] keys from the command line, see :func:`parse_grid`)."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -263,11 +277,17 @@ def load_grid(path: str | Path) -> Grid:
     except UnicodeDecodeError as exc:
         raise GridError(f"not a text file: byte {exc.start} is not UTF-8 text; a grid file is "
                         "TOML (docs/campaign.md)", path=str(path)) from None
-    return parse_grid(text, path)
+    return parse_grid(text, path, target_overrides)
 
 
-def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
-    """Validate grid-file text (see the module docstring); raise :class:`GridError`."""
+def parse_grid(text: str, path: str | Path = "grid.toml",
+               target_overrides: Mapping[str, Any] | None = None) -> Grid:
+    """Validate grid-file text (see the module docstring); raise :class:`GridError`.
+
+    ``target_overrides`` are [target] keys given on the command line (name -> value, with the
+    option's name under ``"origin"`` in ``target_overrides.origin`` if it is a
+    :class:`TargetOverrides`): they set or replace the file's, and make the campaign adaptive
+    if the file has no [target]."""
     from kernel.scene import Scene, SceneError, did_you_mean
 
     path = Path(path)
@@ -289,7 +309,7 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
     for key in data:
         if key not in TOP_LEVEL_KEYS:
             raise error(f"unknown table or key '{key}'{did_you_mean(key, TOP_LEVEL_KEYS)}; "
-                        f"allowed: [campaign], [scene], [grid] or [[grid]]", key=key)
+                        f"allowed: [campaign], [scene], [grid] or [[grid]], [target]", key=key)
 
     # [campaign]
     table = data.get("campaign")
@@ -298,6 +318,32 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
                         "realizations = <int> and seed = <int>", key="campaign", path=where)
     if not isinstance(table, dict):
         raise error("'campaign' must be a table: [campaign]", key="campaign")
+    # [target]: parsed first, since it decides whether realizations are given or chosen.
+    target = None
+    target_table = data.get("target")
+    if target_table is not None and not isinstance(target_table, dict):
+        raise error("'target' must be a table: [target]", key="target")
+    if target_table is not None or target_overrides:
+        from campaign.adaptive import TargetError, parse_target
+
+        merged = dict(target_table or {})
+        merged.update(target_overrides or {})
+        origin = getattr(target_overrides, "origin", {}) or {}
+        try:
+            target = parse_target(merged, origin)
+        except TargetError as exc:
+            name = exc.key.split(".", 1)[1]
+            line = None if name in origin else locate.find("target", name)
+            if line is None and name not in origin:
+                line = locate.find("target")
+            raise GridError(str(exc), key=exc.key, line=line, path=where) from None
+        for key in ("realizations",):
+            if key in table:
+                raise error("[campaign] realizations: not allowed with [target]: an adaptive "
+                            "campaign chooses the realizations per point; set [target] "
+                            "min_realizations (what every point runs first) and "
+                            "max_realizations (the cap)", "campaign", key)
+        table = dict(table, realizations=target.min_realizations)
     settings = _campaign_settings(table, path, error)
 
     # [scene]
@@ -333,6 +379,10 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
         label = f"[[grid]] #{t_index + 1}" if array else "[grid]"
         index = t_index if array else None
         axes = dict(axes)
+        if target is not None and "realizations" in axes:
+            raise error(f"{label} realizations: not allowed with [target]: an adaptive "
+                        "campaign chooses the realizations per point ([target] "
+                        "min_realizations and max_realizations)", "grid", "realizations", index)
         realizations = axes.pop("realizations", settings.realizations)
         if isinstance(realizations, bool) or not isinstance(realizations, int) \
                 or realizations < 1:
@@ -382,7 +432,16 @@ def parse_grid(text: str, path: str | Path = "grid.toml") -> Grid:
                                 tuple(sorted(full.items())), tuple(names), label,
                                 realizations))
     return Grid(path, text, settings, tuple(sorted(base.items())), tuple(points),
-                tuple(axes_order))
+                tuple(axes_order), target)
+
+
+class TargetOverrides(dict):
+    """[target] keys from the command line (name -> value); ``origin`` maps each to the
+    option that gave it, so an error names the option."""
+
+    def __init__(self, values: Mapping[str, Any] = (), origin: Mapping[str, str] = ()):
+        super().__init__(values)
+        self.origin = dict(origin)
 
 
 def _campaign_settings(table: dict, path: Path, error) -> CampaignSettings:

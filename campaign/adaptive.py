@@ -1,0 +1,584 @@
+"""Adaptive campaigns: realizations allocated by the statistics they feed, until a target.
+
+A grid file with a ``[target]`` table (:data:`TARGET_KEYS`) names the statistics wanted
+(:data:`analysis.precision.STATISTICS`), their relative standard error ε, a budget in
+core-hours and/or a cap on realizations per point, and optionally a bound X on the jam
+probability per grain for points that hardly jam. Every point first gets ``min_realizations``
+(the pilot, in the queue like a fixed grid's tasks); from then on the rank-0 scheduler asks
+:class:`Allocator` which realization to run next whenever a rank is free (no rounds, no
+barrier), and the allocator answers from the results it has seen.
+
+The choice. For each point the *error ratio* ρ is the largest, over the target statistics, of
+(relative error)/ε, from :func:`analysis.precision.relative_errors` on its finished
+realizations; a statistic not defined yet (no jam, fewer than two fluxes) counts as a relative
+error of 1, a jam count below ``min_jams`` as √(min_jams/n). Realizations already handed out but
+not finished are counted in by the 1/√r law: ρ' = ρ √(r_finished / r_allocated). One more
+realization would bring it to ρ √(r_finished / (r_allocated + 1)); the point with the largest
+fall per expected core-second (its mean measured cost per realization, the kernel's estimate
+before it has one) gets the next realization. Ties go to the lower point index. A point whose
+jam statistics have a bound X and no jam yet also counts ρ_X = U/X, U the one-sided upper bound
+of its jam probability (:func:`analysis.precision.jam_probability_upper_bound`), which falls as
+1/r; its ρ is the smaller of the two ways to stop.
+
+The stop. A point stops for good, with a reason (:data:`REASONS`), when the realizations
+0 … k−1, all finished, meet the target for some k ≥ ``min_realizations``: each target
+statistic's relative error is at most ε (for the jam statistics: with at least ``min_jams``
+jams), or, for the jam statistics, the upper bound U is below X (``jam_bound``). Checking
+prefixes in index order, not results in arrival order, makes the stop a function of the set
+of finished realizations alone: the same whichever rank finished first, and the same after a
+kill and a resume. It also stops at the ``max_realizations`` cap (``cap``), and every point
+not stopped stops when the budget cannot pay for another realization (``budget``): the
+budget counts the core-seconds measured of finished (and failed) realizations plus the
+expected cost of those handed out, so a run never commits more than it has.
+
+Seeds are those of any campaign, a function of (parameters, realization index)
+(:func:`campaign.grid.realization_seed`): the n-th realization of a point is the same
+realization whichever order it was chosen in. Realization indices of a point are handed out
+in order 0, 1, 2, …
+
+This module is plain Python (numpy, and :mod:`analysis.precision` for the formulas): no MPI, no
+kernel, so every rule above is unit-tested without running a simulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from analysis import precision
+
+TARGET_MET, JAM_BOUND, CAP, BUDGET = "target_met", "jam_bound", "cap", "budget"
+NOT_STOPPED, FIXED = "not_stopped", "fixed_design"
+REASONS = (FIXED, TARGET_MET, JAM_BOUND, CAP, BUDGET, NOT_STOPPED)
+"""Why a point stopped, in the order of the dataset's ``stop_reason`` flag values 0 … 5:
+a fixed grid's realizations all ran; the target was met; the jam probability's upper bound
+fell below X; the cap on realizations; the budget; not stopped yet (the run was interrupted)."""
+
+DEFAULT_MIN_REALIZATIONS = 10
+"""Realizations every point gets before it may stop: measured to keep the intervals' coverage
+nominal under sequential stopping (bench.adaptive, docs/adaptive.md)."""
+DEFAULT_MIN_JAMS = 10
+"""Jams a point needs before its jam statistics count as precise (same measurement)."""
+
+# Keys of the [target] table: name -> (kind, default, description). Default None: optional
+# (or required, see REQUIRED_TARGET_KEYS).
+TARGET_KEYS: dict[str, tuple[str, Any, str]] = {
+    "statistics": ("statistics", None, "statistic or list of statistics to bring to the target: "
+                   + ", ".join(precision.STATISTICS)),
+    "relative_error": ("fraction", None, "relative standard error wanted, 0 < ε < 1 (0.1 for "
+                       "10 %)"),
+    "budget_core_hours": ("positive", None, "core-hours the whole campaign may spend, > 0"),
+    "max_realizations": ("count", None, "cap on realizations per point, >= min_realizations"),
+    "jam_probability_bound": ("fraction", None, "X, 0 < X < 1: a point also stops when the "
+                              "upper bound of its jam probability per grain is below X (for "
+                              "points that hardly jam)"),
+    "bound_confidence": ("fraction", 0.95, "one-sided confidence of that upper bound, "
+                         "0 < c < 1"),
+    "min_realizations": ("count", DEFAULT_MIN_REALIZATIONS, "realizations every point runs "
+                         "before it may stop, >= 2"),
+    "min_jams": ("count", DEFAULT_MIN_JAMS, "jams a point needs before its jam statistics "
+                 "count as precise, >= 1"),
+}
+REQUIRED_TARGET_KEYS = ("statistics", "relative_error")
+
+CLI_TARGET_OPTIONS = {
+    "--target-statistics": "statistics", "--target-error": "relative_error",
+    "--budget-core-hours": "budget_core_hours", "--max-realizations": "max_realizations",
+    "--jam-probability-bound": "jam_probability_bound",
+    "--min-realizations": "min_realizations", "--min-jams": "min_jams",
+}
+"""Command-line options of ``campaign GRID.toml`` that set (or override) [target] keys."""
+
+
+class TargetError(ValueError):
+    """A [target] value is invalid; ``key`` names it (``target.<name>``)."""
+
+    def __init__(self, message: str, key: str):
+        self.key = key
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class Target:
+    """The [target] table, validated (see :data:`TARGET_KEYS`)."""
+
+    statistics: tuple[str, ...]
+    relative_error: float
+    budget_core_hours: float | None = None
+    max_realizations: int | None = None
+    jam_probability_bound: float | None = None
+    bound_confidence: float = 0.95
+    min_realizations: int = DEFAULT_MIN_REALIZATIONS
+    min_jams: int = DEFAULT_MIN_JAMS
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for tuples), without the unset ones: a [target] table."""
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    def describe(self) -> str:
+        """One line for people: ``mean_survival, mass_flux to 10 % (min 10 realizations, ...)``."""
+        parts = [f"{', '.join(self.statistics)} to {100 * self.relative_error:g} % relative "
+                 f"error", f"at least {self.min_realizations} realizations"]
+        if any(s in precision.JAM_STATISTICS for s in self.statistics):
+            parts.append(f"{self.min_jams} jams")
+        if self.jam_probability_bound is not None:
+            parts.append(f"or the {100 * self.bound_confidence:g} % upper bound of the jam "
+                         f"probability below {self.jam_probability_bound:g} per grain")
+        if self.max_realizations is not None:
+            parts.append(f"at most {self.max_realizations} realizations per point")
+        if self.budget_core_hours is not None:
+            parts.append(f"budget {self.budget_core_hours:g} core-hours")
+        return "; ".join(parts)
+
+
+def parse_target(table: Mapping[str, Any], origin: Mapping[str, str] | None = None) -> Target:
+    """Validate a [target] table; raise :class:`TargetError` naming the key and what is
+    allowed. ``origin`` maps keys to where they came from (a command-line option), for the
+    message."""
+    from kernel.scene import did_you_mean
+
+    origin = origin or {}
+
+    def fail(key: str, message: str) -> TargetError:
+        where = f" (from {origin[key]})" if key in origin else ""
+        return TargetError(f"[target] {key}{where}: {message}", f"target.{key}")
+
+    values: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in TARGET_KEYS:
+            raise TargetError(f"[target] {key}: unknown key{did_you_mean(key, TARGET_KEYS)}; "
+                              f"allowed: {', '.join(TARGET_KEYS)}", f"target.{key}")
+        kind, _, description = TARGET_KEYS[key]
+        if kind == "statistics":
+            names = [value] if isinstance(value, str) else value
+            if not isinstance(names, list) or not names or not all(
+                    isinstance(n, str) for n in names):
+                raise fail(key, f"must be a statistic or a non-empty list of them ({description}"
+                                f"), got {value!r}")
+            for name in names:
+                if name not in precision.STATISTICS:
+                    raise fail(key, f"unknown statistic {name!r}"
+                                    f"{did_you_mean(name, precision.STATISTICS)}; allowed: "
+                                    f"{', '.join(precision.STATISTICS)}")
+            if len(set(names)) != len(names):
+                raise fail(key, f"lists a statistic twice: {names!r}")
+            value = tuple(names)
+        elif kind == "count":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise fail(key, f"must be a whole number ({description}), got {value!r}")
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise fail(key, f"must be a number ({description}), got {value!r}")
+            value = float(value)
+            bad = (not math.isfinite(value) or value <= 0
+                   or (kind == "fraction" and value >= 1))
+            if bad:
+                raise fail(key, f"must be {'in (0, 1)' if kind == 'fraction' else '> 0'} "
+                                f"({description}), got {value!r}")
+        values[key] = value
+    for key in REQUIRED_TARGET_KEYS:
+        if key not in values:
+            raise TargetError(f"[target] {key}: missing; {TARGET_KEYS[key][2]}",
+                              f"target.{key}")
+    target = Target(**values)
+    if target.min_realizations < 2:
+        raise fail("min_realizations", f"must be at least 2 (a standard error needs two "
+                                       f"realizations), got {target.min_realizations}")
+    if target.min_jams < 1:
+        raise fail("min_jams", f"must be at least 1, got {target.min_jams}")
+    if target.budget_core_hours is None and target.max_realizations is None:
+        raise TargetError("[target]: give budget_core_hours, max_realizations or both, so that "
+                          "every point stops even where the target cannot be reached",
+                          "target.budget_core_hours")
+    if target.max_realizations is not None and target.max_realizations < target.min_realizations:
+        raise fail("max_realizations", f"must be >= min_realizations "
+                                       f"({target.min_realizations}), got "
+                                       f"{target.max_realizations}")
+    return target
+
+
+# --- what the allocator sees of a realization ---------------------------------------------------
+@dataclass(frozen=True)
+class Outcome:
+    """The summary of one finished realization that the allocator uses.
+
+    ``n_jams`` jams over ``grains_discharged`` grains and ``flow_time`` s of flow (observed
+    plus censored survival time); ``mass_flux`` (kg s⁻¹) and ``empty_time`` (s), NaN where not
+    measured; ``core_seconds`` its cost (:func:`analysis.precision.realization_core_seconds`).
+    A ``failed`` realization has only its cost.
+    """
+
+    n_jams: int = 0
+    grains_discharged: int = 0
+    flow_time: float = 0.0
+    mass_flux: float = math.nan
+    empty_time: float = math.nan
+    core_seconds: float = 0.0
+    failed: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def outcome_from_result(result: Mapping[str, Any]) -> Outcome:
+    """The :class:`Outcome` of a kernel result (``Realization.result().to_dict()``, as in its
+    task file): the worker's, sent with its report, and the resume's, read from the file, are
+    this one function of the same values."""
+    def number(key):
+        try:
+            return float(result.get(key))
+        except (TypeError, ValueError):
+            return math.nan
+
+    jam_time = np.atleast_1d(np.asarray(result.get("jam_time", []), dtype=float))
+    survival = np.atleast_1d(np.asarray(result.get("survival_time", []), dtype=float))
+    exit_time = np.asarray(result.get("exit_time", []), dtype=float)
+    final = number("final_flow_time")
+    return Outcome(
+        n_jams=int(jam_time.size), grains_discharged=int(np.isfinite(exit_time).sum()),
+        flow_time=float(survival.sum() + (final if math.isfinite(final) else 0.0)),
+        mass_flux=number("mass_flux"), empty_time=number("empty_time"),
+        core_seconds=precision.realization_core_seconds(
+            number("wall_time"), number("packing_settle_wall_time"),
+            number("settle_wall_time")))
+
+
+def failed_outcome(compute_time: float) -> Outcome:
+    """A failed realization: no statistics, its ``compute_time`` (s) spent."""
+    value = float(compute_time) if compute_time and math.isfinite(float(compute_time)) else 0.0
+    return Outcome(core_seconds=value, failed=True)
+
+
+# --- the pure rules -------------------------------------------------------------------------------
+class Sample:
+    """The realizations of one point seen so far, kept as the arrays the estimators take
+    (appending is O(1); the errors are recomputed only after a change)."""
+
+    def __init__(self, outcomes: Sequence[Outcome] = ()):
+        self.n_jams: list[float] = []
+        self.mass_flux: list[float] = []
+        self.empty_time: list[float] = []
+        self.grains = 0.0
+        self.failed = 0
+        self._errors: dict[str, float] | None = None
+        for outcome in outcomes:
+            self.add(outcome)
+
+    def add(self, outcome: Outcome) -> None:
+        self._errors = None
+        if outcome.failed:
+            self.failed += 1
+            return
+        self.n_jams.append(float(outcome.n_jams))
+        self.mass_flux.append(outcome.mass_flux)
+        self.empty_time.append(outcome.empty_time)
+        self.grains += outcome.grains_discharged
+
+    @property
+    def size(self) -> int:
+        """Realizations with statistics (failed ones excluded)."""
+        return len(self.n_jams)
+
+    @property
+    def total_jams(self) -> float:
+        return float(sum(self.n_jams))
+
+    def errors(self) -> dict[str, float]:
+        """:func:`analysis.precision.relative_errors` of these realizations."""
+        if self._errors is None:
+            self._errors = precision.relative_errors(self.n_jams, self.mass_flux,
+                                                     self.empty_time)
+        return self._errors
+
+
+def jam_bound_ratio(sample: Sample, target: Target) -> float:
+    """U/X: the upper bound of the jam probability over the bound X (inf without a bound or
+    before any grain was discharged)."""
+    if target.jam_probability_bound is None or sample.grains <= 0:
+        return math.inf
+    upper = precision.jam_probability_upper_bound(sample.total_jams, sample.grains,
+                                                  target.bound_confidence)
+    return float(upper) / target.jam_probability_bound
+
+
+def stop_check(sample: Sample, target: Target) -> str:
+    """Whether these realizations (a point's prefix 0 … k−1) meet the target: ``target_met``,
+    ``jam_bound`` or "" (not yet). Failed realizations carry no statistic."""
+    if sample.size < target.min_realizations:
+        return ""
+    errors, eps = sample.errors(), target.relative_error
+    by_bound = False
+    for name in target.statistics:
+        if name in precision.JAM_STATISTICS:
+            if sample.total_jams >= target.min_jams and errors[name] <= eps:
+                continue
+            if jam_bound_ratio(sample, target) <= 1.0:
+                by_bound = True
+                continue
+            return ""
+        if not errors[name] <= eps:  # NaN: not measurable yet
+            return ""
+    return JAM_BOUND if by_bound else TARGET_MET
+
+
+def error_ratio(sample: Sample, target: Target) -> tuple[float, str]:
+    """(ρ, law): how far a point's finished realizations are from the target (≤ 1: there) and
+    how ρ falls with realizations, ``"sqrt"`` (1/√r, relative errors) or ``"linear"`` (1/r,
+    the jam-probability bound). See the module docstring."""
+    errors, eps = sample.errors(), target.relative_error
+    worst, law = 0.0, "sqrt"
+    for name in target.statistics:
+        if name in precision.JAM_STATISTICS:
+            count = max(sample.total_jams, 1.0)  # no jam yet: at least as far as one jam is
+            ratio, how = max(1.0 / math.sqrt(count) / eps,
+                             math.sqrt(target.min_jams / count)), "sqrt"
+            bound = jam_bound_ratio(sample, target)
+            if bound < ratio:  # whichever way of stopping is nearer
+                ratio, how = bound, "linear"
+        else:
+            error = errors[name]
+            ratio, how = (error if math.isfinite(error) else 1.0) / eps, "sqrt"
+        if ratio > worst:
+            worst, law = ratio, how
+    return worst, law
+
+
+def gain(ratio: float, law: str, finished: int, allocated: int) -> float:
+    """Expected fall of ρ from one more realization, with ``allocated`` (≥ ``finished``)
+    already handed out: ρ (f(r_f/r_a) − f(r_f/(r_a + 1))), f = √ or identity by ``law``."""
+    power = 0.5 if law == "sqrt" else 1.0
+    allocated = max(allocated, 1)
+    if finished <= 0:  # nothing measured yet: as if ρ were that of the realizations in flight
+        return ratio * (1.0 - (allocated / (allocated + 1)) ** power)
+    return ratio * ((finished / allocated) ** power - (finished / (allocated + 1)) ** power)
+
+
+# --- the allocator --------------------------------------------------------------------------------
+@dataclass
+class PointState:
+    """What the allocator knows of one point: its finished realizations by index, how many
+    have been handed out (indices 0 … allocated−1), the prefix already checked, and why it
+    stopped ("" while it has not)."""
+
+    index: int
+    estimated_cost: float
+    """Kernel's estimate of a realization, core-seconds (used until one is measured)."""
+    outcomes: dict[int, Outcome] = dataclasses.field(default_factory=dict)
+    allocated: int = 0
+    prefix: int = 0
+    reason: str = ""
+    sample: Sample = dataclasses.field(default_factory=Sample)
+    """Every finished realization (what the choice reads)."""
+    prefix_sample: Sample = dataclasses.field(default_factory=Sample)
+    """Realizations 0 … prefix−1 (what the stop reads)."""
+    _spent: float = 0.0
+
+    @property
+    def finished(self) -> int:
+        return len(self.outcomes)
+
+    @property
+    def in_flight(self) -> int:
+        return self.allocated - self.finished
+
+    def cost(self) -> float:
+        """Expected core-seconds of its next realization: the mean measured, else estimated."""
+        if self.outcomes:
+            return self._spent / len(self.outcomes)
+        return self.estimated_cost
+
+    def spent(self) -> float:
+        return self._spent
+
+
+class Allocator:
+    """Chooses the next realization of an adaptive campaign from the results seen so far.
+
+    Parameters
+    ----------
+    target : Target
+    estimated_costs : mapping
+        Point index -> kernel-estimated core-seconds of one of its realizations.
+    allocated : mapping, optional
+        Point index -> realizations already handed out (the pilot, a resumed run's tasks).
+    """
+
+    def __init__(self, target: Target, estimated_costs: Mapping[int, float],
+                 allocated: Mapping[int, int] | None = None):
+        self.target = target
+        self.points = {p: PointState(p, float(c), allocated=int((allocated or {}).get(p, 0)))
+                       for p, c in sorted(estimated_costs.items())}
+
+    # --- results ------------------------------------------------------------------------------
+    def record(self, point: int, realization: int, outcome: Outcome) -> None:
+        """A realization finished (or failed); re-check the point's stop on its prefix."""
+        state = self.points[point]
+        if realization >= state.allocated:
+            raise ValueError(f"point {point}: realization {realization} was never handed out "
+                             f"({state.allocated} were)")
+        if realization in state.outcomes:
+            raise ValueError(f"point {point}: realization {realization} recorded twice")
+        state.outcomes[realization] = outcome
+        state.sample.add(outcome)
+        state._spent += outcome.core_seconds
+        while state.prefix in state.outcomes:
+            state.prefix_sample.add(state.outcomes[state.prefix])
+            state.prefix += 1
+            if not state.reason:
+                state.reason = stop_check(state.prefix_sample, self.target)
+
+    # --- budget -------------------------------------------------------------------------------
+    def spent(self) -> float:
+        """Core-seconds measured of the finished and failed realizations."""
+        return sum(s.spent() for s in self.points.values())
+
+    def committed(self) -> float:
+        """Spent plus the expected cost of the realizations handed out and not finished."""
+        return sum(s.spent() + s.in_flight * s.cost() for s in self.points.values())
+
+    def _affordable(self, state: PointState, committed: float | None = None) -> bool:
+        budget = self.target.budget_core_hours
+        if budget is None:
+            return True
+        committed = self.committed() if committed is None else committed
+        return committed + state.cost() <= budget * 3600.0
+
+    # --- the choice -----------------------------------------------------------------------------
+    def eligible(self, state: PointState) -> bool:
+        cap = self.target.max_realizations
+        return not state.reason and (cap is None or state.allocated < cap)
+
+    def score(self, state: PointState) -> float:
+        """Expected fall of the point's error ratio per expected core-second."""
+        ratio, law = error_ratio(state.sample, self.target)
+        return gain(ratio, law, state.finished, state.allocated) / max(state.cost(), 1e-9)
+
+    def choose(self) -> int | None:
+        """The point to give the next realization to, or None (all stopped, capped or over
+        budget). Deterministic: the highest score, ties to the lower index."""
+        best, best_score = None, -math.inf
+        committed = self.committed()
+        for state in self.points.values():
+            if not self.eligible(state) or not self._affordable(state, committed):
+                continue
+            s = self.score(state)
+            if s > best_score:
+                best, best_score = state.index, s
+        return best
+
+    def allocate(self) -> tuple[int, int] | None:
+        """Hand out the next realization: (point, realization index), or None."""
+        point = self.choose()
+        if point is None:
+            return None
+        state = self.points[point]
+        state.allocated += 1
+        return point, state.allocated - 1
+
+    def extend(self, point: int, allocated: int) -> None:
+        """Realizations 0 … allocated−1 of ``point`` exist (queued by the caller)."""
+        state = self.points[point]
+        state.allocated = max(state.allocated, int(allocated))
+
+    # --- where things stand -------------------------------------------------------------------
+    def reason(self, point: int) -> str:
+        """Why ``point`` stopped (:data:`REASONS`), ``not_stopped`` while it may get more or
+        has realizations in flight."""
+        state = self.points[point]
+        if state.reason:
+            return state.reason
+        if state.in_flight:
+            return NOT_STOPPED
+        cap = self.target.max_realizations
+        if cap is not None and state.allocated >= cap:
+            return CAP
+        if not self._affordable(state):
+            return BUDGET
+        return NOT_STOPPED
+
+    def finished(self) -> bool:
+        """Nothing in flight and no realization left to hand out."""
+        return (all(s.in_flight == 0 for s in self.points.values())
+                and all(self.reason(p) != NOT_STOPPED for p in self.points))
+
+    def errors(self, point: int) -> dict[str, float]:
+        """Current relative errors of the target statistics at ``point`` (NaN: undefined)."""
+        errors = self.points[point].sample.errors()
+        return {s: errors[s] for s in self.target.statistics}
+
+    def core_hours_left(self, point: int) -> float:
+        """Estimated core-hours until ``point`` meets its target (0 once it stopped), by the
+        1/√r law (1/r for the jam bound), within the cap."""
+        state = self.points[point]
+        if self.reason(point) != NOT_STOPPED:
+            return 0.0
+        ratio, law = error_ratio(state.sample, self.target)
+        r = max(state.finished, 1)
+        needed = max(r * (ratio ** 2 if law == "sqrt" else ratio), self.target.min_realizations)
+        if self.target.max_realizations is not None:
+            needed = min(needed, self.target.max_realizations)
+        more = max(math.ceil(needed) - state.finished, 0)
+        return more * state.cost() / 3600.0
+
+    def summary(self) -> list[dict[str, Any]]:
+        """One row per point: realizations finished and handed out, current errors, reason,
+        core-hours spent and estimated left."""
+        return [{"point": p, "finished": s.finished, "allocated": s.allocated,
+                 "errors": self.errors(p), "reason": self.reason(p),
+                 "core_hours": s.spent() / 3600.0, "core_hours_left": self.core_hours_left(p)}
+                for p, s in self.points.items()]
+
+
+def replay(target: Target, estimated_costs: Mapping[int, float],
+           allocated: Mapping[int, int],
+           finished: Sequence[tuple[int, int, Outcome]]) -> Allocator:
+    """The allocator's state from a store: realizations handed out per point and the finished
+    ones as (point, realization, outcome), in any order (the stop rule reads prefixes)."""
+    allocator = Allocator(target, estimated_costs, allocated)
+    for point, realization, outcome in sorted(finished, key=lambda row: (row[0], row[1])):
+        allocator.record(point, realization, outcome)
+    return allocator
+
+
+def simulate(allocator: Allocator, draw: Callable[[int, int], Outcome], ranks: int,
+             queue: Sequence[tuple[int, int]] = ()) -> list[tuple[float, int, int, Outcome]]:
+    """Run an adaptive campaign on ``ranks`` simulated cores without MPI: each free rank takes
+    the next queued (point, realization), else asks the allocator; a realization takes its
+    ``core_seconds`` of wall time. ``draw(point, realization)`` gives the outcome (e.g. from a
+    synthetic truth). Returns (finish time s, point, realization, outcome) in finishing order.
+    This is the manager's loop with the clock simulated (for bench.adaptive and the tests)."""
+    import heapq
+
+    pending = list(queue)
+    running: list[tuple[float, int, int, int, Outcome]] = []  # (finish, seq, point, r, outcome)
+    log, clock, seq = [], 0.0, 0
+
+    def start(now: float) -> bool:
+        nonlocal seq
+        if pending:
+            point, r = pending.pop(0)
+        else:
+            chosen = allocator.allocate()
+            if chosen is None:
+                return False
+            point, r = chosen
+        outcome = draw(point, r)
+        heapq.heappush(running, (now + max(outcome.core_seconds, 0.0), seq, point, r, outcome))
+        seq += 1
+        return True
+
+    for _ in range(ranks):
+        if not start(clock):
+            break
+    while running:
+        clock, _, point, r, outcome = heapq.heappop(running)
+        allocator.record(point, r, outcome)
+        log.append((clock, point, r, outcome))
+        while len(running) < ranks and start(clock):
+            pass
+    return log
