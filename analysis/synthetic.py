@@ -342,6 +342,7 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     task = {name: per_task[name] for name in per_task}
     for name in ("realization", "seed", "point"):
         task[name] = np.array(coords[name], dtype=np.int64)
+    task["stop_reason"] = np.full(n_tasks, "fixed_design", dtype=object)  # a fixed design
     jams = np.array(jam_rows, dtype=float).reshape(-1, 6)
     jam = {"jam_task": jams[:, 0].astype(np.int64), "jam_time": jams[:, 1],
            "detection_time": jams[:, 2], "survival_time": jams[:, 3],

@@ -50,13 +50,11 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from analysis import precision
+from campaign import schema
 
-TARGET_MET, JAM_BOUND, CAP, BUDGET = "target_met", "jam_bound", "cap", "budget"
-NOT_STOPPED, FIXED = "not_stopped", "fixed_design"
-REASONS = (FIXED, TARGET_MET, JAM_BOUND, CAP, BUDGET, NOT_STOPPED)
-"""Why a point stopped, in the order of the dataset's ``stop_reason`` flag values 0 … 5:
-a fixed grid's realizations all ran; the target was met; the jam probability's upper bound
-fell below X; the cap on realizations; the budget; not stopped yet (the run was interrupted)."""
+REASONS = schema.STOP_REASONS
+"""Why a point stopped (declared with the dataset's ``stop_reason`` flags)."""
+FIXED, TARGET_MET, JAM_BOUND, CAP, BUDGET, NOT_STOPPED = REASONS
 
 DEFAULT_MIN_REALIZATIONS = 10
 """Realizations every point gets before it may stop: measured to keep the intervals' coverage
@@ -582,3 +580,121 @@ def simulate(allocator: Allocator, draw: Callable[[int, int], Outcome], ranks: i
         while len(running) < ranks and start(clock):
             pass
     return log
+
+
+# --- the store ------------------------------------------------------------------------------------
+TARGET_FILE = "target.json"
+"""In the output directory: the [target] keys the command line set for the last run (absent
+when it set none), so that gather, status and the report read the target that was in effect."""
+
+
+def write_target(store, overrides: Mapping[str, Any] | None) -> None:
+    """Record the command line's [target] keys beside the stored grid file (or remove an old
+    record when there are none)."""
+    import contextlib
+    import json
+
+    from campaign.store import atomic_write_text
+
+    path = store.root / TARGET_FILE
+    if overrides:
+        origin = getattr(overrides, "origin", {})
+        atomic_write_text(path, json.dumps({"values": dict(overrides), "origin": origin},
+                                           sort_keys=True))
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+def load_campaign_grid(store):
+    """The grid of a campaign output directory: its ``grid.toml`` with the command line's
+    [target] keys (:data:`TARGET_FILE`) on top. Raises GridError / FileNotFoundError."""
+    import json
+
+    from campaign.grid import TargetOverrides, load_grid
+
+    path = store.root / TARGET_FILE
+    overrides = None
+    if path.exists():
+        record = json.loads(path.read_text())
+        overrides = TargetOverrides(record.get("values", {}), record.get("origin", {}))
+    return load_grid(store.grid_path, overrides)
+
+
+def handed_out(grid, rows: Mapping[str, Mapping[str, Any]], files: set[str]) -> dict[int, int]:
+    """Realizations handed out per point of an adaptive campaign, from a previous run's history
+    rows (``History.load_rows``: the manager makes a new task's row durable before sending it)
+    and the task and checkpoint files present (``files``, ids): at least the pilot, then up to
+    the highest index known, since indices are handed out in order."""
+    counts = {p.index: p.realizations for p in grid.points}
+    for row in rows.values():
+        point, realization = row.get("point"), row.get("realization")
+        if (isinstance(point, int) and point in counts and isinstance(realization, int)
+                and realization >= counts[point]
+                and grid.task(point, realization).task_id == row.get("task_id")):
+            counts[point] = realization + 1
+    for point in counts:  # belt and braces: a file whose row was lost
+        while grid.task(point, counts[point]).task_id in files:
+            counts[point] += 1
+    return counts
+
+
+def stored_outcomes(grid, store, history, costs: Mapping[int, float]) -> Allocator:
+    """The allocator of a resumed adaptive campaign: the tasks of ``history`` (prepared from
+    the store) handed out, their finished and failed ones read from their task files."""
+    from campaign.history import DONE, FAILED
+
+    allocated: dict[int, int] = {}
+    finished = []
+    for record in history:
+        allocated[record.point] = max(allocated.get(record.point, 0), record.realization + 1)
+        if record.status == DONE:
+            tf = store.read_task(record.task_id)
+            finished.append((record.point, record.realization, outcome_from_result(tf.result)))
+        elif record.status == FAILED:
+            meta = store.read_task(record.task_id).meta
+            finished.append((record.point, record.realization,
+                             failed_outcome(meta.get("compute_time", 0.0))))
+    return replay(grid.target, costs, allocated, finished)
+
+
+def state_from_store(grid, store, costs: Mapping[int, float]):
+    """(tasks, allocator) of an adaptive campaign's output directory as it stands, read from
+    its history and task files (for ``campaign status`` and ``campaign plan``)."""
+    from campaign.history import History
+
+    rows, _ = History.load_rows(store.history_path)
+    with_file, with_checkpoint = store.existing()
+    tasks = grid.tasks(handed_out(grid, rows, with_file | with_checkpoint))
+    allocated: dict[int, int] = {}
+    finished = []
+    for task in tasks:
+        allocated[task.point] = max(allocated.get(task.point, 0), task.realization + 1)
+        if task.task_id not in with_file:
+            continue
+        tf = store.load_task(task.task_id)
+        if tf is None or tf.meta.get("identity") != task.identity():
+            continue
+        if tf.meta.get("outcome") == "done" and tf.result is not None:
+            finished.append((task.point, task.realization, outcome_from_result(tf.result)))
+        else:
+            finished.append((task.point, task.realization,
+                             failed_outcome(tf.meta.get("compute_time", 0.0))))
+    return tasks, replay(grid.target, costs, allocated, finished)
+
+
+def progress_rows(grid, allocator: Allocator) -> tuple[list[list[str]], list[str]]:
+    """The table of ``campaign status`` and ``campaign plan``: per point the realizations
+    finished/handed out, the current relative error of each target statistic (against ε),
+    why it stopped, core-hours spent and estimated left."""
+    target = allocator.target
+    header = ["point", "parameters", "finished", "handed out"] + [
+        f"{s} err." for s in target.statistics] + ["stop", "core-h", "core-h left"]
+    rows = []
+    for row, point in zip(allocator.summary(), grid.points):
+        errors = [("—" if not math.isfinite(e) else f"{100 * e:.3g} %")
+                  for e in row["errors"].values()]
+        rows.append([str(point.index), point.label(), str(row["finished"]),
+                     str(row["allocated"]), *errors, row["reason"].replace("_", " "),
+                     f"{row['core_hours']:.3g}", f"{row['core_hours_left']:.3g}"])
+    return rows, header

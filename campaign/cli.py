@@ -4,7 +4,8 @@
 
     campaign GRID.toml [--fresh] [--retry-failed] [--output DIR] [--no-report] [--no-gather]
                        [--packing-cache DIR] [--keep-packings] [--deadline WHEN]
-                       [--status-file FILE]
+                       [--status-file FILE] [--target-statistics S,S] [--target-error E]
+                       [--budget-core-hours H] [--max-realizations N] ...
     campaign plan GRID.toml [--ranks N] [--tasks] [--rate GRAIN_STEPS_PER_S]
     campaign status OUTPUT
     campaign gather OUTPUT
@@ -133,7 +134,53 @@ def _run_parser() -> argparse.ArgumentParser:
                         "job scripts set it from the walltime, so it works with any launcher")
     p.add_argument("--status-file", type=Path, metavar="FILE",
                    help="also write how the run ended (JSON, as <output>/status.json) to FILE")
+    add_target_options(p)
     return p
+
+
+def add_target_options(p: argparse.ArgumentParser) -> None:
+    """The [target] keys as options (campaign.adaptive.CLI_TARGET_OPTIONS): they set or
+    replace the grid file's and make the campaign adaptive; checked like the file's."""
+    g = p.add_argument_group("adaptive campaign (the grid file's [target], docs/adaptive.md)")
+    g.add_argument("--target-statistics", metavar="S[,S...]",
+                   help="statistics to bring to the target: mean_survival, jam_probability, "
+                        "mass_flux, empty_time (comma-separated)")
+    g.add_argument("--target-error", metavar="E", help="relative standard error wanted, e.g. "
+                                                        "0.1")
+    g.add_argument("--budget-core-hours", metavar="H", help="core-hours the campaign may spend")
+    g.add_argument("--max-realizations", metavar="N", help="cap on realizations per point")
+    g.add_argument("--jam-probability-bound", metavar="X",
+                   help="a point also stops when the 95 %% upper bound of its jam probability "
+                        "per grain is below X")
+    g.add_argument("--min-realizations", metavar="N",
+                   help="realizations every point runs before it may stop")
+    g.add_argument("--min-jams", metavar="N", help="jams needed before the jam statistics "
+                                                   "count as precise")
+
+
+def target_overrides(ns: argparse.Namespace):
+    """The [target] keys the options set, as values of the grid file's types (a string that
+    is not a number is passed on as it is, for the grid's check to name)."""
+    from campaign.adaptive import CLI_TARGET_OPTIONS
+    from campaign.grid import TargetOverrides
+
+    values, origin = {}, {}
+    for option, key in CLI_TARGET_OPTIONS.items():
+        text = getattr(ns, option.lstrip("-").replace("-", "_"), None)
+        if text is None:
+            continue
+        if key == "statistics":
+            value = [part.strip() for part in text.split(",") if part.strip()]
+        else:
+            value = text
+            for kind in (int, float):
+                try:
+                    value = kind(text)
+                    break
+                except ValueError:
+                    continue
+        values[key], origin[key] = value, option
+    return TargetOverrides(values, origin) if values else None
 
 
 def _run(args: list[str], argv: list[str]) -> int:
@@ -153,15 +200,16 @@ def _run(args: list[str], argv: list[str]) -> int:
                          retry_failed=ns.retry_failed, report=not ns.no_report,
                          gather=not ns.no_gather, packing_cache=ns.packing_cache,
                          keep_packings=ns.keep_packings, deadline=deadline,
-                         status_file=ns.status_file, argv=tuple(argv))
+                         status_file=ns.status_file, argv=tuple(argv),
+                         target_overrides=target_overrides(ns))
     return run_campaign(options)
 
 
-def _load_or_exit(path: Path):
+def _load_or_exit(path: Path, overrides=None):
     from campaign.grid import GridError, load_grid
 
     try:
-        return load_grid(path), None
+        return load_grid(path, overrides), None
     except GridError as exc:
         print(f"campaign: error: {exc}", file=sys.stderr)
         return None, 2
@@ -177,6 +225,9 @@ def _plan(args: list[str], argv: list[str]) -> int:
     p.add_argument("--rate", type=float, default=None, metavar="GRAIN_STEPS_PER_S",
                    help="kernel speed of one core to estimate with (default: the kernel's; "
                         "`campaign bench` measures it)")
+    p.add_argument("--output", type=Path, help="output directory (overrides [campaign] output),"
+                                               " read for an adaptive campaign's progress")
+    add_target_options(p)
     ns = _parse(p, args)
     if isinstance(ns, int):
         return ns
@@ -184,14 +235,14 @@ def _plan(args: list[str], argv: list[str]) -> int:
         if value is not None and not value > 0:
             print(f"campaign plan: error: {name} must be positive, got {value}", file=sys.stderr)
             return 2
-    grid, code = _load_or_exit(ns.grid)
+    grid, code = _load_or_exit(ns.grid, target_overrides(ns))
     if grid is None:
         return code
     from campaign.plan import print_plan
     from campaign.run import CostEstimateError
 
     try:
-        print_plan(grid, ranks=ns.ranks, tasks=ns.tasks, rate=ns.rate)
+        print_plan(grid, ranks=ns.ranks, tasks=ns.tasks, rate=ns.rate, output=ns.output)
     except CostEstimateError as exc:
         print(f"campaign plan: error: {exc}", file=sys.stderr)
         return 2

@@ -42,7 +42,9 @@ def gather(output: str | Path, grid: Grid | None = None) -> Path:
         if not store.grid_path.exists():
             raise FileNotFoundError(f"{store.grid_path} not found: is {output} a campaign "
                                     "output directory?")
-        grid = load_grid(store.grid_path)
+        from campaign.adaptive import load_campaign_grid
+
+        grid = load_campaign_grid(store)
     dataset = build_dataset(store, grid)
     path = store.dataset_path
     tmp = tmp_name(path)
@@ -61,7 +63,15 @@ def build_dataset(store: Store, grid: Grid):
     # Here, not at the top: importing campaign loads no kernel (the grid's Scenes have by now).
     from kernel.scene import disk_mass
 
-    tasks = grid.tasks()
+    if grid.adaptive:
+        from campaign.adaptive import handed_out
+
+        rows, _ = History.load_rows(store.history_path)
+        with_file, with_checkpoint = store.existing()
+        tasks = grid.tasks(handed_out(grid, rows, with_file | with_checkpoint))
+    else:
+        tasks = grid.tasks()
+    finished = []  # (point, realization, outcome) for the allocator's stop reasons
     points = {p.index: p for p in grid.points}
     n = len(tasks)
     per_task: dict[str, Any] = {name: np.full(n, np.nan) for name in schema.TASK_INPUTS}
@@ -86,8 +96,17 @@ def build_dataset(store: Store, grid: Grid):
         if tf.meta.get("outcome") != "done" or tf.result is None:
             per_task["status"][k] = "failed"
             per_task["error"][k] = str(tf.meta.get("error", ""))
+            if grid.adaptive:
+                from campaign.adaptive import failed_outcome
+
+                finished.append((task.point, task.realization,
+                                 failed_outcome(tf.meta.get("compute_time", 0.0))))
             continue
         r = tf.result
+        if grid.adaptive:
+            from campaign.adaptive import outcome_from_result
+
+            finished.append((task.point, task.realization, outcome_from_result(r)))
         scene = points[task.point].scene_dict
         per_task["status"][k] = str(r["status"])
         for key in _RESULT_FLOATS:
@@ -131,6 +150,7 @@ def build_dataset(store: Store, grid: Grid):
         index = np.searchsorted(t, sample_time + 1e-9 * dt, side="right") - 1
         grains_remaining[k] = np.where(index >= 0, values[np.clip(index, 0, None)], values[0])
 
+    per_task["stop_reason"] = _stop_reasons(grid, tasks, finished)
     varying = list(grid.varying())
     scene_coords = list(schema.ALWAYS_COORDINATES) + [
         k for k in varying if k not in schema.ALWAYS_COORDINATES]
@@ -142,6 +162,22 @@ def build_dataset(store: Store, grid: Grid):
         scene={key: [points[t.point].scene_dict[key] for t in tasks] for key in scene_coords},
         attrs=_attributes(store, grid), fields=_fields(fields, n) if fields else None,
         scene_parameters=varying)
+
+
+def _stop_reasons(grid: Grid, tasks, finished) -> np.ndarray:
+    """Each task's point's stop reason (campaign.schema.STOP_REASONS): ``fixed_design`` for a
+    fixed grid; for an adaptive one the allocator's, replayed from the finished realizations
+    (the same rule the run applied, so the same answer)."""
+    if not grid.adaptive:
+        return np.full(len(tasks), "fixed_design", dtype=object)
+    from campaign.adaptive import replay
+    from campaign.run import point_costs
+
+    allocated: dict[int, int] = {}
+    for task in tasks:
+        allocated[task.point] = max(allocated.get(task.point, 0), task.realization + 1)
+    allocator = replay(grid.target, point_costs(grid), allocated, finished)
+    return np.array([allocator.reason(t.point) for t in tasks], dtype=object)
 
 
 def _fields(fields: dict[int, dict[str, Any]], n: int) -> dict[str, Any]:
@@ -215,6 +251,13 @@ def _attributes(store: Store, grid: Grid) -> dict[str, Any]:
         "grid_axes": json.dumps(list(grid.axes)),
         "varying_parameters": json.dumps(list(grid.varying())),
     }
+    if grid.adaptive:
+        target = grid.target.to_dict()
+        for name in schema.TARGET_ATTRIBUTES:
+            value = target.get(name.removeprefix("target_"))
+            if isinstance(value, list):
+                value = " ".join(value)
+            attrs[name] = value
     return {k: v for k, v in attrs.items() if v is not None}
 
 

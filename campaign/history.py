@@ -126,6 +126,23 @@ class History:
         self._counts = out
 
     # --- transitions ----------------------------------------------------------------------
+    def add(self, task: Task, cost: float = 0.0) -> TaskRecord:
+        """A task made during the run (an adaptive campaign's next realization), pending. Its
+        whole row is logged, so that :meth:`load_rows` knows it after a kill."""
+        record = TaskRecord(task.task_id, task.point, task.realization, task.seed,
+                            task.params_dict, cost=float(cost))
+        self.records[task.task_id] = record
+        self.order.append(task.task_id)
+        if self._counts is not None:
+            self._counts[PENDING] += 1
+        if self._log_path is not None:
+            if self._log is None:
+                self._log = open(self._log_path, "a")
+            line = json.dumps(record.to_json(), separators=(",", ":")) + "\n"
+            self._log.write(line)
+            self._log_bytes += len(line)
+        return record
+
     def _set_status(self, r: TaskRecord, status: str) -> None:
         if self._counts is not None:
             self._counts[r.status] -= 1
@@ -222,6 +239,8 @@ class History:
                     row = rows.get(change.get("task_id"))
                     if row is not None:
                         row.update(change)
+                    elif "point" in change and "realization" in change:
+                        rows[change["task_id"]] = change  # a task added during the run
         except OSError:
             pass
         return rows, data.get("info", {})

@@ -16,6 +16,15 @@ grain-steps); rank 0 feeds the progress line with them and rewrites ``<output>/p
 (the latest report of each running or interrupted task: O(ranks), not O(tasks)) at most every
 ``save_interval`` seconds, for ``campaign status``.
 
+An adaptive campaign (a grid with [target]) hands the manager an
+:class:`~campaign.adaptive.Allocator`: once the queue (the pilot realizations, and those a
+killed run had handed out) is empty, each free rank gets the realization the allocator chooses
+from the results recorded so far. The new task's history row is made durable (fsync) before the
+task is sent, so a kill -9 at any moment leaves a store from which a rerun knows every
+realization handed out: none is lost or run twice. A rank that asks while the only thing holding
+the allocator back is the budget's share of the realizations still running is kept waiting
+(not stopped) until one of them reports, since its measured cost may free the budget.
+
 Every step costs the same whatever the number of tasks: the queue is a deque, status counts
 are kept by the history as tasks change, and the periodic save only flushes the changes the
 history has logged since (:meth:`History.append`).
@@ -28,7 +37,7 @@ import sys
 import time
 
 from campaign.grid import Task
-from campaign.history import FAILED, PENDING, RUNNING, History
+from campaign.history import DONE, FAILED, PENDING, RUNNING, History
 from campaign.progress import Progress
 from campaign.store import Store
 from campaign.tags import Tag
@@ -40,7 +49,8 @@ class Manager:
                  progress: Progress, stop: StopFlag, *, labels: dict[int, str] | None = None,
                  packing_cache=None, keep_packings: bool = False,
                  deadline: float | None = None, heartbeat=None, save_interval: float = 5.0,
-                 shutdown_timeout: float = 300.0):
+                 shutdown_timeout: float = 300.0, allocator=None, grid=None,
+                 costs: dict[int, float] | None = None):
         self.comm, self.history, self.store, self.settings = comm, history, store, settings
         self.queue = collections.deque(queue)  # sorted: longest expected first
         self.progress, self.stop = progress, stop
@@ -66,6 +76,12 @@ class Manager:
         """Latest chunk report of each running (or interrupted) task, as in progress.json;
         a previous run's rows are kept for the checkpoints they describe until resumed."""
         self.chunks_changed = True
+        self.allocator, self.grid = allocator, grid
+        """An adaptive campaign's allocator and grid (new tasks are ``grid.task(point, r)``)."""
+        self.costs = costs or {}
+        """Estimated core-seconds of a realization per point, for new tasks' history rows."""
+        self.waiting: list[int] = []
+        """Ranks > 0 kept waiting for a realization the budget may still allow."""
 
     # --- the loop ---------------------------------------------------------------------------
     def run(self) -> None:
@@ -82,6 +98,10 @@ class Manager:
         while True:
             self.service()
             task = self.allocate(0)
+            while task is None and self.may_allocate_later():
+                time.sleep(0.002)
+                self.service()
+                task = self.allocate(0)
             if task is None:
                 break
             report = run_task(task, self.store, 0,
@@ -126,24 +146,57 @@ class Manager:
                 self.active.discard(source)
                 self.begin_shutdown(f"rank {source} was interrupted")
                 continue
-            task = self.allocate(source)  # allocate
-            if task is None:  # send
-                self.comm.isend(None, source, Tag.STOP)
-                self.active.discard(source)
-            else:
-                self.comm.isend(task, source, Tag.TASK)
+            self.answer(source)  # allocate, send
+        if self.waiting:
+            for rank in list(self.waiting):
+                self.waiting.remove(rank)
+                self.answer(rank)
         self.comm.test_sends()
         self.save()
         self.progress.tick(self.history.counts())
         return self.shutting_down
 
     # --- steps ------------------------------------------------------------------------------
+    def answer(self, rank: int) -> None:
+        """Send a rank > 0 its next task, keep it waiting, or stop it."""
+        task = self.allocate(rank)
+        if task is not None:
+            self.comm.isend(task, rank, Tag.TASK)
+        elif self.may_allocate_later():
+            self.waiting.append(rank)
+        else:
+            self.comm.isend(None, rank, Tag.STOP)
+            self.active.discard(rank)
+
+    def may_allocate_later(self) -> bool:
+        """Whether the allocator has nothing to hand out now but may once a running
+        realization reports (the budget's share of what is running)."""
+        return (self.allocator is not None and not self.shutting_down and bool(self.running)
+                and not self.allocator.finished())
+
     def allocate(self, rank: int) -> Task | None:
-        if self.shutting_down or not self.queue:
+        if self.shutting_down:
             return None
-        task = self.queue.popleft()
+        new = False
+        if self.queue:
+            task = self.queue.popleft()
+        elif self.allocator is not None:
+            chosen = self.allocator.allocate()
+            if chosen is None:
+                return None
+            task = self.grid.task(*chosen)
+            cost = self.costs.get(task.point, 0.0)
+            self.history.add(task, cost)
+            self.progress.total += 1
+            self.progress.remaining_cost += cost
+            new = True
+        else:
+            return None
         self.history.start(task.task_id, rank)
         self.running[rank] = task.task_id
+        if new:  # durable before it is sent: a rerun after kill -9 must know it was handed out
+            self.history.append(self.store.history_path)
+            self.last_save = time.monotonic()
         return task
 
     def chunk(self, progress: ChunkProgress) -> None:
@@ -161,6 +214,12 @@ class Manager:
     def record(self, report: TaskReport) -> None:
         record = self.history[report.task_id]
         self.history.finish(report.task_id, report)
+        if self.allocator is not None and report.outcome in (DONE, FAILED):
+            from campaign.adaptive import Outcome, failed_outcome
+
+            outcome = (Outcome(**report.summary) if report.outcome == DONE and report.summary
+                       else failed_outcome(report.compute_time))
+            self.allocator.record(record.point, record.realization, outcome)
         if report.task_id in self.chunks:
             self.chunks_changed = True
             if report.outcome == INTERRUPTED and report.checkpointed:
@@ -194,6 +253,10 @@ class Manager:
         for rank in sorted(self.running):
             if rank != 0:
                 self.comm.isend(signum, rank, Tag.SHUTDOWN)
+        for rank in self.waiting:  # waiting for a task that will now never come
+            self.comm.isend(None, rank, Tag.STOP)
+            self.active.discard(rank)
+        self.waiting = []
         if self.stop.signum is None:
             self.stop.set(signum)  # rank 0's own task checkpoints at its next chunk
 
@@ -216,4 +279,5 @@ class Manager:
     # --- outcome ----------------------------------------------------------------------------
     def complete(self) -> bool:
         counts = self.history.counts()
-        return counts[PENDING] == 0 and counts["running"] == 0
+        return (counts[PENDING] == 0 and counts["running"] == 0
+                and (self.allocator is None or self.allocator.finished()))

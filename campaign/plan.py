@@ -28,10 +28,12 @@ def _numeric(text) -> bool:
 
 
 def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False,
-               rate: float | None = None) -> None:
+               rate: float | None = None, output: Path | None = None) -> None:
     """Print the grid points, their estimated cost and the total in core-hours. ``rate``
     (grain-steps per second of one core, e.g. from ``campaign bench --json``) overrides the
-    kernel's built-in rate."""
+    kernel's built-in rate. For an adaptive grid, also the target, what it may cost at most,
+    and, if its output directory (``output`` or the grid's) holds results, each point's
+    current error and estimated core-hours left."""
     from campaign.run import point_estimates
 
     s = grid.settings
@@ -62,10 +64,48 @@ def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False,
         wall = max(total / ranks, longest)
         print(f"on {ranks} ranks: about {wall / 3600:.3g} h wall time "
               f"(at least the longest realization, {longest:.3g} s)")
+    if grid.adaptive:
+        _print_adaptive_plan(grid, costs, total, output)
     if tasks:
         rows = [[t.task_id, str(t.point), str(t.realization), str(t.seed)]
                 for t in grid.tasks()]
         print(_table(rows, ["task_id", "point", "realization", "seed"]))
+
+
+def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
+                         output: Path | None) -> None:
+    from campaign.adaptive import state_from_store
+
+    target = grid.target
+    print(f"adaptive target: {target.describe()}")
+    print(f"(the table above is the first {target.min_realizations} realizations per point; "
+          "the allocator then chooses the rest)")
+    bounds = {}
+    if target.max_realizations is not None:
+        bounds["the cap"] = sum(costs.values()) * target.max_realizations
+    if target.budget_core_hours is not None:
+        bounds["the budget"] = target.budget_core_hours * 3600.0
+        if pilot > bounds["the budget"]:
+            print(f"warning: the first realizations alone are estimated at {pilot / 3600:.3g} "
+                  f"core-hours, more than the budget ({target.budget_core_hours:g}); they run "
+                  "anyway, and every point then stops on the budget", file=sys.stderr)
+    which = min(bounds, key=bounds.get)
+    print(f"at most {bounds[which] / 3600:.3g} core-hours (set by {which})")
+    store = Store(output if output is not None else grid.settings.output)
+    if store.history_path.exists():
+        tasks, allocator = state_from_store(grid, store, costs)
+        _print_adaptive_progress(grid, allocator, store.root)
+
+
+def _print_adaptive_progress(grid: Grid, allocator, where: Path) -> None:
+    from campaign.adaptive import progress_rows
+
+    rows, header = progress_rows(grid, allocator)
+    left = sum(r["core_hours_left"] for r in allocator.summary())
+    spent = allocator.spent() / 3600.0
+    print(f"adaptive progress in {where}: {spent:.3g} core-hours spent, about {left:.3g} "
+          f"estimated left (target {100 * allocator.target.relative_error:g} %):")
+    print(_table(rows, header))
 
 
 def _chunk_table(tasks, chunks: dict[str, dict], rows_by_id: dict[str, dict]) -> str:
@@ -100,18 +140,31 @@ def print_status(output: Path, failures: bool = False) -> int:
               "output directory?", file=sys.stderr)
         return 2
     try:
-        grid = load_grid(store.grid_path)
+        from campaign.adaptive import load_campaign_grid
+
+        grid = load_campaign_grid(store)
     except GridError as exc:
         print(f"campaign status: error: {exc}", file=sys.stderr)
         return 2
     rows_by_id, info = History.load_rows(store.history_path)
+    allocator = None
+    tasks = grid.tasks()
+    if grid.adaptive:
+        from campaign.adaptive import state_from_store
+        from campaign.run import CostEstimateError, point_costs
+
+        try:
+            tasks, allocator = state_from_store(grid, store, point_costs(grid))
+        except CostEstimateError as exc:
+            print(f"campaign status: error: {exc}", file=sys.stderr)
+            return 2
     per_point: dict[int, dict[str, int]] = {p.index: {DONE: 0, RUNNING: 0, FAILED: 0,
                                                       PENDING: 0, "checkpointed": 0}
                                             for p in grid.points}
     failed = []
     chunks = store.read_progress()  # a handful of rows: one per running or interrupted task
     in_hand = []
-    for task in grid.tasks():
+    for task in tasks:
         counts = per_point[task.point]
         stored = store.task_identity(task.task_id)
         if stored is not None and stored[0] == task.identity():
@@ -143,6 +196,9 @@ def print_status(output: Path, failures: bool = False) -> int:
               f"ranks, {state}")
     print(_table(rows, ["point", "parameters", "done", "running", "failed", "pending",
                         "checkpointed"]))
+    if allocator is not None:
+        print(f"adaptive target: {grid.target.describe()}")
+        _print_adaptive_progress(grid, allocator, output)
     if in_hand:
         print(_chunk_table(in_hand, chunks, rows_by_id))
     if total[RUNNING]:

@@ -53,6 +53,8 @@ class RunOptions:
     checkpointed (as on SIGUSR1): a walltime warning that needs no signal from the launcher."""
     status_file: Path | None = None
     argv: tuple[str, ...] | None = None
+    target_overrides: dict | None = None
+    """[target] keys from the command line (a :class:`campaign.grid.TargetOverrides`)."""
 
 
 def parse_deadline(text: str, now: float | None = None) -> float:
@@ -158,7 +160,7 @@ def _run_campaign(options: RunOptions, stop: StopFlag) -> int:
     # 1. Validate on every rank, then agree.
     grid, problem = None, None
     try:
-        grid = load_grid(options.grid_path)
+        grid = load_grid(options.grid_path, options.target_overrides)
     except GridError as exc:
         problem = str(exc)
     if problem is None:
@@ -256,9 +258,17 @@ def _manage(grid, store, history, queue, options, comm, stop, cache, lock, outco
           f"{'s' if comm.size > 1 else ''}; output {store.root}")
     sys.stdout.flush()
     labels = {p.index: p.label() for p in grid.points}
+    allocator, costs = None, None
+    if grid.adaptive:
+        from campaign.adaptive import stored_outcomes
+
+        costs = point_costs(grid)
+        allocator = stored_outcomes(grid, store, history, costs)
+        print(f"campaign {settings.name}: adaptive, {grid.target.describe()}")
     manager = Manager(comm, history, queue, store, settings, progress, stop, labels=labels,
                       packing_cache=cache, keep_packings=options.keep_packings,
-                      deadline=options.deadline, heartbeat=lock.beat)
+                      deadline=options.deadline, heartbeat=lock.beat, allocator=allocator,
+                      grid=grid, costs=costs)
     manager.run()
     outcome["abandoned"] = bool(manager.active)
     history.info["sessions"][-1]["finished"] = utc_now()
@@ -280,6 +290,13 @@ def _manage(grid, store, history, queue, options, comm, stop, cache, lock, outco
         return EXIT_INCOMPLETE
     status = EXIT_FAILED if counts[FAILED] else EXIT_OK
     message = "every realization finished"
+    if allocator is not None:
+        from collections import Counter
+
+        reasons = Counter(allocator.reason(p.index) for p in grid.points)
+        message = ("every point stopped (" + ", ".join(f"{n} {why}" for why, n in
+                                                       sorted(reasons.items())) + ")")
+        print(f"campaign: {message}")
     if counts[FAILED]:
         message = (f"{counts[FAILED]} of {len(history.order)} realizations failed; "
                    f"`campaign status {store.root}` lists them (rerun with --retry-failed to "
@@ -347,7 +364,8 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
         for name in ("tasks", "checkpoints", "report"):
             shutil.rmtree(store.root / name, ignore_errors=True)
         for path in (store.history_path, store.history_path.with_suffix(".log"),
-                     store.dataset_path, store.status_path, store.progress_path):
+                     store.dataset_path, store.status_path, store.progress_path,
+                     store.root / "target.json"):
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
     store.create()
@@ -358,12 +376,18 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
 
     atomic_write_text(store.grid_path, grid.text)
 
-    tasks = grid.tasks()
-    history = History.from_tasks(tasks, {t.task_id: costs[t.point] for t in tasks})
     rows, info = History.load_rows(store.history_path)
+    with_file, with_checkpoint = store.existing()
+    if grid.adaptive:
+        from campaign.adaptive import handed_out, write_target
+
+        write_target(store, options.target_overrides)
+        tasks = grid.tasks(handed_out(grid, rows, with_file | with_checkpoint))
+    else:
+        tasks = grid.tasks()
+    history = History.from_tasks(tasks, {t.task_id: costs[t.point] for t in tasks})
     history.resume(rows)
     known = {t.task_id for t in tasks}
-    with_file, with_checkpoint = store.existing()
     queue = []
     for task in tasks:
         record = history[task.task_id]

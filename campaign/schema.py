@@ -39,6 +39,20 @@ FINISHED_STATUSES = STATUSES[:5]
 
 STATUS_FLAG_VALUES = np.arange(len(STATUSES), dtype=np.int8)
 
+STOP_REASONS = ("fixed_design", "target_met", "jam_bound", "cap", "budget", "not_stopped")
+"""Why a task's grid point has the realizations it has, in the order of the ``stop_reason``
+flag values 0 … 5: a fixed grid (every realization the grid file asks for); an adaptive
+campaign's target met; the upper bound of the jam probability below [target]
+jam_probability_bound; the cap max_realizations; the budget spent; not stopped (the adaptive
+run was interrupted). See campaign.adaptive."""
+
+STOP_REASON_FLAG_VALUES = np.arange(len(STOP_REASONS), dtype=np.int8)
+
+TARGET_ATTRIBUTES = ("target_statistics", "target_relative_error", "target_min_realizations",
+                     "target_min_jams", "target_max_realizations", "target_budget_core_hours",
+                     "target_jam_probability_bound", "target_bound_confidence")
+"""Global attributes of an adaptive campaign's dataset: its [target] (unset keys absent)."""
+
 MISSING_INTEGER = -1
 """``_FillValue`` of the integer variables that can be missing (no count is negative)."""
 
@@ -118,6 +132,9 @@ VARIABLES: dict[str, Variable] = {
                     attrs={"flag_values": STATUS_FLAG_VALUES,
                            "flag_meanings": " ".join(STATUSES)}),
     "error": _task("str", None, "failure message of a failed task, else empty"),
+    "stop_reason": _task("i1", None, "why the task's grid point stopped getting realizations",
+                         attrs={"flag_values": STOP_REASON_FLAG_VALUES,
+                                "flag_meanings": " ".join(STOP_REASONS)}),
     "n_grains": _task("i8", "1", "number of grains"),
     "empty_time": _task("f8", "s", "time to empty the hopper, shaking time excluded"),
     "end_time": _task("f8", "s", "simulated time at the end of the run"),
@@ -285,23 +302,25 @@ def sample_times(interval: float, latest: float) -> np.ndarray:
     return np.round(np.arange(int(round(latest / interval)) + 1) * interval, 12)
 
 
-def status_codes(names) -> np.ndarray:
-    """Flag values (int8) of status names; an unknown name is an error."""
+def status_codes(names, meanings=STATUSES, what: str = "task status") -> np.ndarray:
+    """Flag values (int8) of status names (or of other ``meanings``, e.g.
+    :data:`STOP_REASONS`); an unknown name is an error."""
     names = np.asarray(names, dtype=object)
-    lookup = {s: i for i, s in enumerate(STATUSES)}
+    lookup = {s: i for i, s in enumerate(meanings)}
     unknown = sorted({str(s) for s in names.ravel() if s not in lookup})
     if unknown:
-        raise ValueError(f"unknown task status {', '.join(map(repr, unknown))}: allowed are "
-                         f"{', '.join(STATUSES)}")
+        raise ValueError(f"unknown {what} {', '.join(map(repr, unknown))}: allowed are "
+                         f"{', '.join(meanings)}")
     return np.array([lookup[s] for s in names.ravel()], dtype=np.int8).reshape(names.shape)
 
 
-def status_names(status) -> np.ndarray:
-    """Status names (str array) of a ``status`` variable (DataArray or flag values)."""
+def status_names(status, meanings=STATUSES) -> np.ndarray:
+    """Status names (str array) of a ``status`` variable (DataArray or flag values); with
+    ``meanings`` = :data:`STOP_REASONS`, of ``stop_reason``."""
     values = np.asarray(getattr(status, "values", status))
     if values.dtype.kind in "OUS":
         return values.astype(str)
-    meanings = np.array(STATUSES)
+    meanings = np.array(meanings)
     attrs = getattr(status, "attrs", {})
     if "flag_meanings" in attrs:
         meanings = np.array(str(attrs["flag_meanings"]).split())
@@ -322,7 +341,8 @@ def assemble(task: Mapping[str, Any], jam: Mapping[str, Any], shake: Mapping[str
     ----------
     task : mapping
         Every name of :data:`TASK_INPUTS`, each a sequence [n_task] in grid order. ``status``
-        holds status names (:data:`STATUSES`); the ``missing`` integers hold NaN where a task
+        holds status names (:data:`STATUSES`), ``stop_reason`` names of
+        :data:`STOP_REASONS`; the ``missing`` integers hold NaN where a task
         has no value.
     jam, shake : mapping
         :data:`JAM_INPUTS` and :data:`SHAKE_INPUTS`, each [n_jam] or [n_shake], as contiguous
@@ -376,6 +396,8 @@ def assemble(task: Mapping[str, Any], jam: Mapping[str, Any], shake: Mapping[str
         values[name] = (("task",), task[name])
     values["task"] = (("task",), np.arange(n_task))
     values["status"] = (("task",), status_codes(task["status"]))
+    values["stop_reason"] = (("task",), status_codes(task["stop_reason"], STOP_REASONS,
+                                                     "stop reason"))
     for group, names, count in ((jam, JAM_INPUTS, "jam_count"),
                                 (shake, SHAKE_INPUTS, "shake_count")):
         owner = np.asarray(group[names[0]], dtype=np.int64)

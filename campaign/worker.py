@@ -59,6 +59,9 @@ class TaskReport:
     attempt_grain_steps: int = 0
     """Grain-steps this attempt computed (``grain_steps`` is the realization's total, which
     includes a checkpoint's earlier work and a cached packing's settling)."""
+    summary: dict | None = None
+    """A finished realization's :class:`campaign.adaptive.Outcome` as a dict (a few numbers:
+    what an adaptive campaign's allocator reads)."""
 
 
 @dataclass(frozen=True)
@@ -209,11 +212,14 @@ def run_task(task: Task, store: Store, rank: int, *, service_interval: float,
         if not keep_packings:
             _remove_packing(run)
         io += time.perf_counter() - t0
+        from campaign.adaptive import outcome_from_result
+
         return TaskReport(task.task_id, rank, DONE, result_status=status,
                           compute_time=compute, io_time=io, service_time=service,
                           grain_steps=int(result.get("grain_steps", 0)),
                           started=started, finished=time.time(),
-                          attempt_grain_steps=attempt_steps)
+                          attempt_grain_steps=attempt_steps,
+                          summary=outcome_from_result(result).to_dict())
     except OSError as exc:
         if exc.errno not in MACHINE_ERRNOS:
             return _failed(task, store, rank, exc, started, compute, io, service, attempt_steps)

@@ -192,7 +192,8 @@ def test_no_units_on_strings_and_units_on_every_number(complete):
             continue
         assert variable.attrs.get("long_name"), name
         is_string = variable.dtype.kind in "OUS"
-        assert ("units" in variable.attrs) == (not is_string and name != "status"), name
+        is_flag = "flag_meanings" in variable.attrs  # status, stop_reason: CF flags, no units
+        assert ("units" in variable.attrs) == (not is_string and not is_flag), name
 
 
 def test_sample_time_is_the_dimension_of_n_of_t(complete):
@@ -261,8 +262,8 @@ def test_every_scene_parameter_has_units_and_a_name():
 def _one_task_inputs() -> dict:
     """The smallest valid arguments of schema.assemble: one finished task, no jams."""
     task = {name: [1.0] for name in schema.TASK_INPUTS}
-    task.update(status=["empty"], error=[""], task_id=["t0"], point=[0], realization=[0],
-                seed=[7], n_grains=[40])
+    task.update(status=["empty"], stop_reason=["fixed_design"], error=[""], task_id=["t0"],
+                point=[0], realization=[0], seed=[7], n_grains=[40])
     return dict(task=task, jam={name: [] for name in schema.JAM_INPUTS},
                 shake={name: [] for name in schema.SHAKE_INPUTS}, sample_time=[0.0],
                 grains_remaining=[[40]], scene={"outlet_width": [0.03], "wall_angle": [60.0]},
@@ -275,6 +276,7 @@ def test_assemble_refuses_what_the_schema_does_not_have():
     assert ds["n_jams"].encoding == {"dtype": np.dtype("int64"), "_FillValue": -1}
     cases = [
         (lambda a: a["task"].update(status=["finished"]), "unknown task status 'finished'"),
+        (lambda a: a["task"].update(stop_reason=["done"]), "unknown stop reason 'done'"),
         (lambda a: a["task"].update(n_jams=[1.5]), "n_jams must hold non-negative integers"),
         (lambda a: a["task"].pop("mass_flux"), r"missing \['mass_flux'\]"),
         (lambda a: a["task"].update(mas_flux=[1.0]), r"unknown \['mas_flux'\]"),

@@ -123,9 +123,9 @@ def test_gather_builds_the_documented_dataset(tmp_path):
             assert not variable.attrs, name
             continue
         assert variable.attrs.get("long_name"), name
-        # CF: units on every number except the status flags, none on strings.
+        # CF: units on every number except the flags (status, stop_reason), none on strings.
         assert ("units" in variable.attrs) == (variable.dtype.kind not in "OUS"
-                                               and name != "status"), name
+                                               and "flag_meanings" not in variable.attrs), name
     # The schema in docs/dataset.md names every variable the code writes.
     doc = (Path(__file__).resolve().parent.parent / "docs" / "dataset.md").read_text()
     for name in ds.variables:
