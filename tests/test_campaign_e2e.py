@@ -131,10 +131,10 @@ def test_reference_dataset_is_complete_and_labelled(reference):
                  "survival_time", "shakes", "final_flow_time", "grains_remaining"):
         assert name in ds, name
     for name, variable in ds.variables.items():
-        # CF: units on every number but the status flags, none on strings.
+        # CF: units on every number but the flags (status, stop_reason), none on strings.
         assert variable.attrs.get("long_name"), name
         assert ("units" in variable.attrs) == (variable.dtype.kind not in "OUS"
-                                               and name != "status"), name
+                                               and "flag_meanings" not in variable.attrs), name
         assert name in VARIABLES or name in ("outlet_width", "wall_angle"), name
     # The ragged jam array is consistent with the per-task counts.
     assert int(ds["jam_count"].sum()) == ds.sizes["jam"]
@@ -341,6 +341,8 @@ BAD_GRIDS = {
                    "outlet_width"),
     "out of range": ("[campaign]\nrealizations = 1\nseed = 1\n[grid]\nwall_angle = [95.0]\n",
                      "wall_angle"),
+    "bad target": ("[campaign]\nseed = 1\n[target]\nstatistics = 'mass_flux'\n"
+                   "relative_error = 2.0\nmax_realizations = 20\n", "[target] relative_error"),
 }
 
 
@@ -373,7 +375,7 @@ def test_bad_grid_exits_2_on_every_rank(tmp_path, case):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
     assert sorted(p.read_text() for p in tmp_path.glob("rc-*")) == ["2", "2"]
-    assert result.stderr.count("error") == 1, result.stderr  # printed once, by rank 0
+    assert result.stderr.count("campaign: error") == 1, result.stderr  # once, by rank 0
     assert f"{key}" in result.stderr and "grid.toml:" in result.stderr
     assert not (tmp_path / "out").exists()  # nothing is created before validation passes
     serial = subprocess.run([PYTHON, "-m", "campaign", str(grid)], capture_output=True,
@@ -393,3 +395,70 @@ def test_plan_and_status_refuse_bad_arguments_with_a_message(tmp_path, capsys):
     (stale / "grid.toml").write_text(grid.read_text() + "garbage = [\n")
     assert main(["status", str(stale)]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+
+
+# --- adaptive campaigns ---------------------------------------------------------------------------
+ADAPTIVE = GRID.format(extra="").replace("realizations = 4\n", "") + """
+[target]
+statistics = ["mass_flux", "mean_survival"]
+relative_error = 0.1
+min_realizations = 3
+min_jams = 2
+max_realizations = 9
+jam_probability_bound = 0.01
+"""
+
+
+def stop_reasons(output: Path) -> dict[int, str]:
+    from campaign.schema import STOP_REASONS
+
+    ds = xr.load_dataset(output / "campaign.nc")
+    names = status_names(ds["stop_reason"], STOP_REASONS)
+    return {int(p): str(r) for p, r in zip(ds["point"].values, names)}
+
+
+@pytest.mark.slow
+def test_adaptive_campaign_survives_kill_9_and_stops_by_the_same_rule(tmp_path):
+    """kill -9 of an adaptive campaign on 2 ranks once the allocator has handed out more than
+    the pilot, then a rerun: no realization lost or run twice, every point stopped for a
+    recorded reason, and the same reasons and results as an uninterrupted run."""
+    grid = write_grid(tmp_path, text=ADAPTIVE)
+    reference = tmp_path / "reference"
+    result = run(grid, reference, 2)
+    assert result.returncode == 0, result.stderr
+    assert "every point stopped" in result.stdout
+    expected = stop_reasons(reference)
+    assert set(expected.values()) <= {"target_met", "jam_bound", "cap"}
+
+    output = tmp_path / "out"
+    proc = start(grid, output, 2)
+    wait_for_tasks(output, 7, proc)  # the pilot is 2 x 3: the allocator has chosen one at least
+    kill_all(proc)
+    files = {p.name: p.stat().st_mtime_ns for p in (output / "tasks").glob("*.h5")}
+    assert 7 <= len(files) < 2 * 9
+    status = subprocess.run([PYTHON, "-m", "campaign", "status", str(output)],
+                            capture_output=True, text=True, timeout=60)
+    assert status.returncode == 0 and "core-h left" in status.stdout
+    result = run(grid, output, 2)
+    assert result.returncode == 0, result.stderr
+    # Nothing finished before the kill ran again (its file untouched) ...
+    for name, mtime in files.items():
+        assert (output / "tasks" / name).stat().st_mtime_ns == mtime, name
+    # ... nothing handed out was lost: every point has realizations 0 ... n-1, all finished,
+    # each once.
+    ds = xr.load_dataset(output / "campaign.nc")
+    assert set(status_names(ds["status"])) <= {"empty", "unjammable", "stalled", "jammed",
+                                               "time_limit"}
+    assert len(set(ds["task_id"].values)) == ds.sizes["task"]
+    for point in (0, 1):
+        indices = sorted(ds["realization"].values[ds["point"].values == point])
+        assert indices == list(range(len(indices)))
+    assert stop_reasons(output) == expected
+    # The same realizations are the same wherever and whenever they ran.
+    ref = physics(reference / "campaign.nc").set_index(task="task_id")
+    got = physics(output / "campaign.nc").set_index(task="task_id")
+    common = sorted(set(ref["task"].values) & set(got["task"].values))
+    assert len(common) >= 6
+    for name in ("n_jams", "mass_flux", "empty_time", "status"):
+        np.testing.assert_array_equal(ref[name].sel(task=common).values,
+                                      got[name].sel(task=common).values)
