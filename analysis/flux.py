@@ -71,10 +71,9 @@ def per_point(ds: xr.Dataset, confidence: float = 0.95, n_resamples: int = 999,
         out["bulk_density"][i] = finite_mean(ds["bulk_density"].values[tasks][good])
         out["mean_diameter"][i] = finite_mean(ds["mean_diameter"].values[tasks][good])
         if flux.size >= 2:
-            boot = stats.bootstrap((flux,), np.mean, n_resamples=n_resamples,
-                                   confidence_level=confidence, method="percentile", rng=rng)
-            out["mass_flux_se"][i] = boot.standard_error
-            out["mass_flux_low"][i], out["mass_flux_high"][i] = boot.confidence_interval
+            se, low, high = mean_interval(flux, confidence, n_resamples, rng)
+            out["mass_flux_se"][i], out["mass_flux_low"][i], out["mass_flux_high"][i] = \
+                se, low, high
     result = xr.Dataset(coords=pts.coords)
     meta = {"mass_flux": ("kg s-1", "mean steady mass flux"),
             "mass_flux_se": ("kg s-1", "bootstrap standard error over realizations"),
@@ -90,6 +89,17 @@ def per_point(ds: xr.Dataset, confidence: float = 0.95, n_resamples: int = 999,
                         rule="kernel mass_flux: exits between the 10% and 90% quantiles, "
                              "shaking time excluded")
     return result
+
+
+def mean_interval(values, confidence: float = 0.95, n_resamples: int = 999, rng=None
+                  ) -> tuple[float, float, float]:
+    """Bootstrap standard error and percentile interval of the mean of realizations' fluxes
+    (≥ 2 values, kg s⁻¹): (se, low, high). The interval :func:`per_point` reports."""
+    boot = stats.bootstrap((np.asarray(values, dtype=float),), np.mean,
+                           n_resamples=n_resamples, confidence_level=confidence,
+                           method="percentile", rng=rng)
+    low, high = boot.confidence_interval
+    return float(boot.standard_error), float(low), float(high)
 
 
 def finite_mean(values) -> float:
