@@ -70,13 +70,16 @@ FLUX_METHOD = (
     "that interval less shaking time. Point errors by bootstrap over realizations. Beverloo "
     "V = C ρ_b √g (D − k d)^{3/2} fitted per curve with each realization's measured ρ_b and d, "
     "constant relative scatter estimated from the residuals, Student-t intervals.")
+DEFAULT_TARGET = 0.05
+"""The realization plan's target relative error when the dataset states none."""
+
 CONVERGENCE_METHOD = (
     "Relative standard error of each headline statistic after each realization, against the "
     "core-hours spent (discharge plus settling wall time); realizations needed from the 1/√r "
     "law.")
 
 
-def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
+def write_report(output_dir, *, confidence: float = 0.95, target: float | None = None,
                  n_resamples: int = 499, seed: int = 0, max_field_maps: int = 4,
                  snapshots: bool = True, packing_cache=None) -> Path:
     """Write the report of the campaign in ``output_dir`` and return the report directory.
@@ -87,8 +90,9 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
         Campaign output directory holding ``campaign.nc``.
     confidence : float
         Level of every interval and the significance 1 − confidence of every test.
-    target : float
-        Relative standard error the realization plan aims at.
+    target : float, optional
+        Relative standard error the realization plan aims at (default: an adaptive
+        campaign's own, attribute ``target_relative_error``, else 0.05).
     n_resamples : int
         Bootstrap resamples (survival goodness of fit, flux errors).
     seed : int
@@ -134,10 +138,12 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float = 0.05,
     return final
 
 
-def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target: float = 0.05,
-                 n_resamples: int = 499, seed: int = 0, max_field_maps: int = 4,
-                 snapshots: bool = True, packing_cache=None) -> Path:
+def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
+                 target: float | None = None, n_resamples: int = 499, seed: int = 0,
+                 max_field_maps: int = 4, snapshots: bool = True, packing_cache=None) -> Path:
     """Write the report of an in-memory campaign dataset into ``report_dir``."""
+    if target is None:
+        target = float(ds.attrs.get("target_relative_error", DEFAULT_TARGET))
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     page = _Page(ds)
@@ -342,6 +348,12 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95, target
         fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
         page.add_summary(_convergence_text(plan, target))
         page.section("Error against run time", CONVERGENCE_METHOD)
+        if "target_statistics" in ds.attrs:
+            allocation = _allocation_frame(ds, plan)
+            page.add_summary(_allocation_text(ds, allocation))
+            page.table(report_dir, "allocation", allocation,
+                       "Adaptive campaign: realizations the allocator gave each point, why it "
+                       f"stopped, and its errors against the target ({_target_text(ds)})")
         page.table(report_dir, "convergence", _plan_frame(plan),
                    f"Relative standard errors and realizations needed for {100 * target:g} %")
         page.figure(report_dir, "convergence", figures.convergence(hist, target),
@@ -658,6 +670,34 @@ def _curve_frame(fit, variables):
     return frame
 
 
+def _target_text(ds) -> str:
+    statistics = str(ds.attrs["target_statistics"]).replace(" ", ", ").replace("_", " ")
+    return f"{statistics} to {100 * float(ds.attrs['target_relative_error']):g} %"
+
+
+def _allocation_frame(ds, plan):
+    """Per point of an adaptive campaign: realizations, stop reason, core-hours, the errors of
+    the target statistics."""
+    from campaign.schema import STOP_REASONS, status_names
+
+    frame = tables.flat(plan, ["n_realizations", "core_hours"])
+    reasons = status_names(ds["stop_reason"], STOP_REASONS)
+    point_of_task = ds["point"].values
+    frame["stop"] = [str(reasons[point_of_task == p][0]).replace("_", " ")
+                     for p in plan["point"].values]
+    for s in str(ds.attrs["target_statistics"]).split():
+        frame[f"{s} rel. error"] = plan["relative_error"].sel(statistic=s).values
+    return frame
+
+
+def _allocation_text(ds, frame) -> str:
+    counts = frame["stop"].value_counts()
+    n = frame["n_realizations"].to_numpy()
+    return (f"Adaptive campaign ({_target_text(ds)}): realizations per point from "
+            f"{int(n.min())} to {int(n.max())}; points stopped: "
+            + ", ".join(f"{k}: {v}" for k, v in counts.items()) + ".")
+
+
 def _plan_frame(plan):
     frame = tables.flat(plan, ["n_realizations", "core_hours"])
     for s in plan["statistic"].values:
@@ -854,9 +894,9 @@ def add_report_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--confidence", type=_fraction, default=0.95,
                         help="level of every interval; tests are at 1 - confidence "
                              "(default 0.95)")
-    parser.add_argument("--target", type=_positive_float, default=0.05,
+    parser.add_argument("--target", type=_positive_float, default=None,
                         help="target relative standard error for the realization plan "
-                             "(default 0.05)")
+                             "(default: an adaptive campaign's own, else 0.05)")
     parser.add_argument("--resamples", type=_count(1), default=499,
                         help="bootstrap resamples for the survival goodness of fit and the "
                              "flux errors (default 499)")
