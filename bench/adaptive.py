@@ -16,8 +16,9 @@ realizations run: the Garwood interval of the jam probability (:func:`analysis.g
 .exponential_mean`), the percentile bootstrap of the mean flux (:func:`analysis.flux
 .mean_interval`) and a Student t interval on the mean empty time (the report gives its
 standard error only). Designs: ``naive`` (stop as soon as the error looks small:
-min_realizations = 2, min_jams = 1), ``default`` (campaign.adaptive's defaults) and, for each,
-a ``fixed`` design with as many realizations per point as the sequential one used on average.
+min_realizations = 2, min_jams = 1), ``default`` (campaign.adaptive's defaults), ``min30``
+(min_realizations = 30) and, for each, a ``fixed`` design with as many realizations per point
+as the sequential one used on average.
 Printed per statistic and design: mean realizations per point, relative bias of the estimate
 (%, with its Monte Carlo standard error) and coverage of the interval (%, ± its binomial
 standard error). Truths: the mean survival time 1/λ and the jam probability p(D) are the
@@ -57,7 +58,8 @@ COVERAGE_ERRORS = {"mean_survival": 0.1, "jam_probability": 0.1, "mass_flux": 0.
 jam statistics need ~100 jams, 7-56 realizations; the flux and the empty time, 3 % noise, ~9)."""
 DESIGNS = {"naive": {"min_realizations": 2, "min_jams": 1},
            "default": {"min_realizations": adaptive.DEFAULT_MIN_REALIZATIONS,
-                       "min_jams": adaptive.DEFAULT_MIN_JAMS}}
+                       "min_jams": adaptive.DEFAULT_MIN_JAMS},
+           "min30": {"min_realizations": 30, "min_jams": adaptive.DEFAULT_MIN_JAMS}}
 
 
 def outcomes(ds) -> dict[int, list[Outcome]]:

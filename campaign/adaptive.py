@@ -57,10 +57,13 @@ REASONS = schema.STOP_REASONS
 FIXED, TARGET_MET, JAM_BOUND, CAP, BUDGET, NOT_STOPPED = REASONS
 
 DEFAULT_MIN_REALIZATIONS = 10
-"""Realizations every point gets before it may stop: measured to keep the intervals' coverage
-nominal under sequential stopping (bench.adaptive, docs/adaptive.md)."""
+"""Realizations every point gets before it may stop. Measured (bench.adaptive coverage,
+docs/adaptive.md): stopping as soon as the flux's error looks small (from 2 realizations)
+covers the truth with its 95 % interval 67 % of the time; from 10, as often as a fixed design
+of the same size."""
 DEFAULT_MIN_JAMS = 10
-"""Jams a point needs before its jam statistics count as precise (same measurement)."""
+"""Jams a point needs before its jam statistics count as precise: below ~10 the 1/√n error
+is a poor guide (the Garwood intervals themselves are exact at any count)."""
 
 # Keys of the [target] table: name -> (kind, default, description). Default None: optional
 # (or required, see REQUIRED_TARGET_KEYS).

@@ -21,9 +21,10 @@ An adaptive campaign (a grid with [target]) hands the manager an
 killed run had handed out) is empty, each free rank gets the realization the allocator chooses
 from the results recorded so far. The new task's history row is made durable (fsync) before the
 task is sent, so a kill -9 at any moment leaves a store from which a rerun knows every
-realization handed out: none is lost or run twice. A rank that asks while the only thing holding
-the allocator back is the budget's share of the realizations still running is kept waiting
-(not stopped) until one of them reports, since its measured cost may free the budget.
+realization handed out: none is lost or run twice. A rank that asks when the allocator has
+nothing to hand out while realizations are still running is kept waiting (not stopped) until
+one of them reports, since a measured cost below its estimate may free budget; it is stopped
+once nothing is running and the allocator is finished.
 
 Every step costs the same whatever the number of tasks: the queue is a deque, status counts
 are kept by the history as tasks change, and the periodic save only flushes the changes the
