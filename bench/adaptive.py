@@ -126,11 +126,12 @@ def interval(statistic: str, sample: list[Outcome], rng) -> tuple[float, float, 
     return mean, mean - half, mean + half
 
 
-def truths(seed: int) -> dict[str, dict[int, float]]:
-    """The true value of each statistic at each point of :data:`COVERAGE_GRID`."""
+def truths(seed: int, n_realizations: int = 4000) -> dict[str, dict[int, float]]:
+    """The true value of each statistic at each point of :data:`COVERAGE_GRID` (the empty
+    time's from ``n_realizations`` independent realizations per point)."""
     from analysis import synthetic
 
-    big = synthetic.make_campaign(**COVERAGE_GRID, n_realizations=4000, seed=seed)
+    big = synthetic.make_campaign(**COVERAGE_GRID, n_realizations=n_realizations, seed=seed)
     truth = synthetic.truth(big)["points"]
     empty = big["empty_time"].values.reshape(len(truth), -1)
     return {"mean_survival": {p["point"]: p["mean_survival_time"] for p in truth},
@@ -139,11 +140,12 @@ def truths(seed: int) -> dict[str, dict[int, float]]:
             "empty_time": {p["point"]: float(np.nanmean(empty[p["point"]])) for p in truth}}
 
 
-def coverage(replicates: int, cap: int, ranks: int, seed: int) -> dict:
+def coverage(replicates: int, cap: int, ranks: int, seed: int,
+             truth_realizations: int = 4000) -> dict:
     """The coverage study (module docstring); returns the rows it prints."""
     from analysis import synthetic
 
-    truth = truths(seed + 10**6)
+    truth = truths(seed + 10**6, truth_realizations)
     rng = np.random.default_rng(seed)
     data = []  # per replicate: draws
     stopped: dict[tuple[str, str], list[dict[int, int]]] = {}

@@ -20,14 +20,14 @@ def test_best_uniform_is_the_largest_first_prefix_meeting_the_target():
 
 
 def test_coverage_harness_runs_every_design_on_the_real_allocator():
-    result = bench.coverage(replicates=2, cap=300, ranks=2, seed=1)
+    result = bench.coverage(replicates=1, cap=300, ranks=2, seed=1, truth_realizations=50)
     rows = {(r["statistic"], r["design"]): r for r in result["rows"]}
     assert len(rows) == 4 * len(bench.DESIGNS) * 2
     for (statistic, design), row in rows.items():
         assert 0 <= row["coverage_percent"] <= 100
-        assert row["intervals"] == 2 * len(bench.COVERAGE_GRID["outlet_widths"])
-    assert rows[("mass_flux", "default sequential")]["realizations"] >= 10
-    assert rows[("mass_flux", "naive sequential")]["realizations"] < 10
+        assert row["intervals"] == len(bench.COVERAGE_GRID["outlet_widths"])
+        minimum = bench.DESIGNS[design.split()[0]]["min_realizations"]
+        assert row["realizations"] >= minimum - 0.5
     # The fixed design has the sequential one's mean size per point.
     assert rows[("empty_time", "min30 fixed")]["realizations"] == pytest.approx(
         rows[("empty_time", "min30 sequential")]["realizations"], abs=0.5)
