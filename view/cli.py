@@ -72,10 +72,25 @@ def _select(ns):
     if not grid_path.exists():
         raise ViewError("source", f"{source} does not exist")
     try:
-        grid = load_grid(grid_path)
+        if source.is_dir():  # with the [target] its run was given on the command line
+            from campaign.adaptive import load_campaign_grid
+            from campaign.store import Store
+
+            grid = load_campaign_grid(Store(source))
+        else:
+            grid = load_grid(grid_path)
     except GridError as exc:
         raise ViewError("source", str(exc)) from None
-    tasks = grid.tasks()
+    counts = None
+    if grid.adaptive and source.is_dir():  # the realizations the allocator handed out
+        from campaign.adaptive import handed_out
+        from campaign.history import History
+
+        store = Store(source)
+        rows, _ = History.load_rows(store.history_path)
+        with_file, with_checkpoint = store.existing()
+        counts = handed_out(grid, rows, with_file | with_checkpoint)
+    tasks = grid.tasks(counts)
     if ns.task is not None:
         if ns.point is not None or ns.realization is not None:
             raise ViewError("task", "give either --task or --point/--realization, not both")
@@ -91,7 +106,7 @@ def _select(ns):
         if not 0 <= point < len(grid.points):
             raise ViewError("point", f"{point} is not a grid point of {grid_path}: it has "
                             f"points 0 to {len(grid.points) - 1}")
-        n_real = grid.points[point].realizations
+        n_real = (counts or {}).get(point, grid.points[point].realizations)
         if not 0 <= realization < n_real:
             raise ViewError("realization", f"{realization} is not a realization of point "
                             f"{point}: it has 0 to {n_real - 1}")
