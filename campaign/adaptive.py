@@ -123,10 +123,11 @@ class Target:
 
     def describe(self) -> str:
         """One line for people: ``mean_survival, mass_flux to 10 % (min 10 realizations, ...)``."""
-        parts = [f"{', '.join(self.statistics)} to {100 * self.relative_error:g} % relative "
-                 f"error", f"at least {self.min_realizations} realizations"]
+        least = f"at least {self.min_realizations} realizations"
         if any(s in precision.JAM_STATISTICS for s in self.statistics):
-            parts.append(f"{self.min_jams} jams")
+            least += f" and {self.min_jams} jams"
+        parts = [f"{', '.join(self.statistics)} to {100 * self.relative_error:g} % relative "
+                 f"error", least]
         if self.jam_probability_bound is not None:
             parts.append(f"or the {100 * self.bound_confidence:g} % upper bound of the jam "
                          f"probability below {self.jam_probability_bound:g} per grain")
