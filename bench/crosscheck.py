@@ -271,13 +271,17 @@ def discharge_lammps(state: dict[str, np.ndarray], scene: Scene, *, chunk: float
         ids0 = grain_state(lmp)["id"]
         if len(ids0) != n or not np.array_equal(ids0, np.arange(1, n + 1)):
             raise RuntimeError(f"LAMMPS holds {len(ids0)} grains, expected ids 1..{n}")
-        # The kernel's monitor (kernel.monitor.jam_monitor): grains with |x| < D/2 in the region of
-        # depth 2 d_l below the outlet, and in the column over the opening up to arch_height
-        # (empty there at a jam means stalled, not an arch).
+        # The kernel's monitor (kernel.monitor.count_monitor_regions): grains with |x| < D/2
+        # falling faster than the scene's monitor_fall_speed through the region of depth 2 d_l
+        # below the outlet, and grains in the column over the opening up to arch_height (empty
+        # there at a jam means stalled, not an arch).
         region = f"{-half!r} {half!r} {-2.0 * d_l!r} 0.0 -0.5 0.5 units box"
         lmp.command(f"region monitor block {region}")
         lmp.command(f"region over block {-half!r} {half!r} 0.0 {arch_top!r} -0.5 0.5 units box")
-        lmp.command("variable region_count equal count(grains,monitor)")
+        falling = f"rmask(monitor) * (vy < {-scene.monitor_fall_speed!r})"
+        lmp.command(f'variable falling atom "{falling}"')
+        lmp.command("compute falling grains reduce sum v_falling")
+        lmp.command("variable region_count equal c_falling")
         lmp.command("variable above_count equal count(grains,over)")
         lmp.command(f"fix monitor grains ave/time 1 {window} {window} v_region_count "
                     f"v_above_count file {monitor_path}")

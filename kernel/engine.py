@@ -78,6 +78,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     skin2 = prm[L.P_SKIN] ** 2
     half_outlet = prm[L.P_HALF_OUTLET]
     region_depth = prm[L.P_REGION_DEPTH]
+    fall_speed = prm[L.P_FALL_SPEED]
     arch_height = prm[L.P_ARCH_HEIGHT]
     exit_y = prm[L.P_EXIT_Y]
     side_x = prm[L.P_SIDE_X]
@@ -161,6 +162,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         next_hi_y = -math.inf
         disp_x = fs[L.F_DISP_X]
         disp_y = fs[L.F_DISP_Y]
+        wall_vy = fs[L.F_WVEL_Y]
         for i in range(n):
             if not alive[i]:
                 continue
@@ -202,8 +204,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
             n_alive += 1
             if monitor:
                 region_count, above_count, in_hopper = count_monitor_regions(
-                    qx, qy, half_outlet, region_depth, arch_height, region_count, above_count,
-                    in_hopper)
+                    qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed,
+                    arch_height, region_count, above_count, in_hopper)
             if fields:
                 accumulate_fields(field_acc, qx, qy, sx * inv_dt, sy * inv_dt,
                                   normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo, fcell_inv,

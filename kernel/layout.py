@@ -40,7 +40,8 @@ P_FIELD_Y_LO = 29
 P_ARCH_HEIGHT = 30  # height of the column over the opening searched for an arch, m
 P_SIDE_X = 31       # |x| beyond this (side-wall centre line) is an escape, m
 P_TOP_Y = 32        # y above this is an escape, m
-N_PRM = 33
+P_FALL_SPEED = 33   # a grain in the monitor region counts while it falls faster than this, m/s
+N_PRM = 34
 
 # --- iprm: integer parameters ----------------------------------------------------------------
 I_INTEGRATOR = 0    # 0 gear4, 1 verlet
@@ -65,7 +66,7 @@ GEAR4 = 0
 VERLET = 1
 
 # --- fs: float scalar state --------------------------------------------------------------------
-F_LAST_OCCUPIED = 0   # last time a grain was in the monitor region, s
+F_LAST_OCCUPIED = 0   # last time a grain fell through the monitor region, s
 F_FLOW_START = 1      # start of the current flowing interval, s
 F_SHAKE_START = 2
 F_CHECK_START = 3

@@ -14,14 +14,20 @@ from . import layout as L
 
 
 @njit(cache=True, inline="always")
-def count_monitor_regions(qx, qy, half_outlet, region_depth, arch_height, region_count,
-                          above_count, in_hopper):
-    """Count a grain at (qx, qy) (hopper frame, m) into the monitor's tallies: the region of
-    depth ``region_depth`` just below the outlet, the column over the opening up to
-    ``arch_height`` (where an arch would stand), and the grains still in the hopper (y ≥ 0)."""
+def count_monitor_regions(qx, qy, vy, half_outlet, region_depth, fall_speed, arch_height,
+                          region_count, above_count, in_hopper):
+    """Count a grain at (qx, qy) (hopper frame, m) falling at vertical velocity vy (hopper
+    frame, m/s) into the monitor's tallies: the grains falling through the region of depth
+    ``region_depth`` just below the outlet, faster than ``fall_speed`` (m/s); the column over
+    the opening up to ``arch_height`` (where an arch would stand); and the grains still in
+    the hopper (y ≥ 0).
+
+    Only falling grains are flow: the region starts at the rims' centre line, so a keystone
+    wedged in the opening with its centre just below that line sits in the region, at rest,
+    for as long as the jam lasts (docs/model.md, "Jams and shakes")."""
     if abs(qx) < half_outlet:
         if qy < 0.0:
-            if qy > -region_depth:
+            if qy > -region_depth and vy < -fall_speed:
                 region_count += 1
         elif qy < arch_height:
             above_count += 1
@@ -49,9 +55,9 @@ def accumulate_fields(field_acc, qx, qy, vx, vy, load_over_weight, fx_lo, fy_lo,
 @njit(cache=True, inline="always")
 def censor_final_flow(fs, monitor, t):
     """Record the censored final flowing interval of a run that ends (empties or hits its time
-    limit) while flowing: the flow is known to have lasted until a grain was last below the
-    outlet (the region may have been empty since, with a jam forming), or until t (s) without
-    the monitor. The one home of this rule, for the kernel and the Python driver."""
+    limit) while flowing: the flow is known to have lasted until a grain last fell through the
+    region below the outlet (it may have been empty since, with a jam forming), or until t (s)
+    without the monitor. The one home of this rule, for the kernel and the Python driver."""
     end = fs[L.F_LAST_OCCUPIED] if monitor else t
     fs[L.F_FINAL_FLOW] = max(end, fs[L.F_FLOW_START]) - fs[L.F_FLOW_START]
 
@@ -116,6 +122,10 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
             jam_i[k, 0] = ist[L.S_SHAKES_THIS]
             ist[L.S_PHASE] = L.FLOWING
             fs[L.F_FLOW_START] = fs[L.F_CHECK_START]
+            # The grain that just passed the outlet is the flow, even while it is still slower
+            # than the monitor's fall speed: without this the jam clock would run from before
+            # the jam. (When every grain below the outlet counted, it was counted this step.)
+            fs[L.F_LAST_OCCUPIED] = t
         elif t - fs[L.F_CHECK_START] >= check_time:
             if ist[L.S_SHAKES_THIS] >= iprm[L.I_MAX_SHAKES]:
                 jam_i[k, 0] = ist[L.S_SHAKES_THIS]

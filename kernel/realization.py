@@ -432,6 +432,13 @@ class Realization:
         scene = Scene.from_dict(json.loads(attrs["scene"]))
         cache = attrs["cache_dir"] or False
         run = cls(scene, int(attrs["seed"]), packing_cache=cache)
+        if st["prm"].shape[0] == L.P_FALL_SPEED:
+            # Written before the monitor counted only falling grains (the slot is the last):
+            # continue under today's rule rather than read past the end of the vector.
+            st["prm"] = np.append(st["prm"], scene.monitor_fall_speed)
+        if st["prm"].shape[0] != L.N_PRM:
+            raise ValueError(f"{path}: checkpoint holds {st['prm'].shape[0]} float parameters, "
+                             f"this version has {L.N_PRM}: it was written by another version")
         run.state = st
         run.phase = str(attrs["phase"])
         run.status = str(attrs["status"])

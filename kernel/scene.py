@@ -26,6 +26,10 @@ from scipy import special
 GRAVITY = 9.81
 """Gravitational acceleration g, m/s²."""
 
+MONITOR_FALL_SPEED_FRACTION = 0.1
+"""The jam monitor counts a grain in its region only while it falls faster than this many
+√(g d_l) (:attr:`Scene.monitor_fall_speed`)."""
+
 
 def disk_mass(density, thickness, diameter):
     """Mass m = ρ h π d²/4 (kg) of a disk of density ρ (kg/m³), thickness h (m) and diameter d
@@ -263,6 +267,16 @@ class Scene:
     def check_time(self) -> float:
         """t_check = 2 √(d_l/g): an empty monitor region for this long is a jam, s."""
         return 2.0 * math.sqrt(self.large_diameter / GRAVITY)
+
+    @property
+    def monitor_fall_speed(self) -> float:
+        """A grain in the monitor region counts as flow only while it falls faster than this,
+        m/s: 0.1 √(g d_l) = g t_check/20, the speed a grain dropped from rest has after
+        t_check/20 (having fallen d_l/200). A grain wedged in the opening with its centre below
+        the rims' centre line is in the region but at rest, and is no flow; a grain creeping
+        down slower than this would take more than 10 t_check to cross the region
+        (docs/model.md, "Jams and shakes")."""
+        return MONITOR_FALL_SPEED_FRACTION * math.sqrt(GRAVITY * self.large_diameter)
 
     @property
     def effective_field_cell_size(self) -> float:

@@ -80,6 +80,7 @@ def parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.n
     prm[L.P_HALF_OUTLET] = 0.5 * scene.outlet_width
     prm[L.P_REGION_DEPTH] = 2.0 * d_l
     prm[L.P_CHECK_TIME] = scene.check_time
+    prm[L.P_FALL_SPEED] = scene.monitor_fall_speed
     prm[L.P_EXIT_Y] = -scene.exit_depth
     prm[L.P_X_LO], prm[L.P_X_HI] = -x_hi, x_hi
     prm[L.P_Y_LO], prm[L.P_Y_HI] = y_lo, y_hi
