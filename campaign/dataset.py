@@ -7,12 +7,20 @@ are CF contiguous ragged arrays; N(t) is put on a common time axis. The file is 
 temporary name and renamed, so a reader never sees a half-written dataset. The layout, units,
 long names and statuses are those of :mod:`campaign.schema` (described in docs/dataset.md),
 whose ``assemble`` builds the dataset.
+
+A gather can resume: what it takes from each task file is saved as it goes, a shard of
+:data:`SHARD_TASKS` tasks at a time, under ``<output>/gather/`` (:class:`GatherCache`). A
+gather killed half-way through 10⁵ task files, or run again after more tasks finished, reads
+only the task files it has not read yet or that changed since (size and modification time),
+each in one open. The shards are a cache: deleting them costs one full read.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +29,7 @@ import numpy as np
 from campaign import schema
 from campaign.grid import Grid, load_grid
 from campaign.history import History
-from campaign.store import Store, commit_tmp, tmp_name
+from campaign.store import TMP_MARK, Store, commit_tmp, tmp_name
 
 VARIABLES = schema.VARIABLES
 RUN_DEPENDENT = schema.RUN_DEPENDENT
@@ -58,9 +66,6 @@ def gather(output: str | Path, grid: Grid | None = None) -> Path:
 def build_dataset(store: Store, grid: Grid):
     """The xarray Dataset of a campaign (docs/dataset.md), assembled by
     :func:`campaign.schema.assemble`."""
-    # Here, not at the top: importing campaign loads no kernel (the grid's Scenes have by now).
-    from kernel.scene import disk_mass
-
     tasks = grid.tasks()
     points = {p.index: p for p in grid.points}
     n = len(tasks)
@@ -78,45 +83,23 @@ def build_dataset(store: Store, grid: Grid):
     series: list[tuple[int, np.ndarray, np.ndarray]] = []
     fields: dict[int, dict[str, Any]] = {}
 
-    for k, task in enumerate(tasks):
-        tf = store.load_task(task.task_id)  # one open per task file
-        if tf is None or tf.meta.get("identity") != task.identity():
+    for k, record in enumerate(task_records(store, grid, tasks)):
+        if record is None:
             continue  # absent, unreadable or stale: the task counts as pending
-        per_task["rank"][k] = _float(tf.meta.get("rank"))
-        if tf.meta.get("outcome") != "done" or tf.result is None:
-            per_task["status"][k] = "failed"
-            per_task["error"][k] = str(tf.meta.get("error", ""))
-            continue
-        r = tf.result
-        scene = points[task.point].scene_dict
-        per_task["status"][k] = str(r["status"])
-        for key in _RESULT_FLOATS:
-            per_task[key][k] = _float(r.get(key))
-        diameters = np.asarray(r["grain_diameter"], dtype=float)
-        per_task["mean_diameter"][k] = float(diameters.mean()) if diameters.size else math.nan
-        per_task["grain_mass"][k] = float(np.sum(disk_mass(scene["density"], scene["thickness"],
-                                                           diameters)))
-        exit_time = np.asarray(r["exit_time"], dtype=float)
-        per_task["grains_exited"][k] = int(np.isfinite(exit_time).sum())
-        per_task["n_steps"][k] = int(r["n_steps"])
-        per_task["grain_steps"][k] = int(r["grain_steps"])
-        # Task files written before the settling cost was recorded lack these: missing.
-        for key in ("settle_grain_steps", "packing_from_cache"):
-            per_task[key][k] = _float(r.get(key))
-        jam_time = np.atleast_1d(np.asarray(r["jam_time"], dtype=float))
-        per_task["n_jams"][k] = jam_time.size
-        per_task["final_flow_censored"][k] = int(_float(r.get("final_flow_time")) > 0)
-        jams["jam_task"].append(np.full(jam_time.size, k, dtype=np.int64))
-        jams["jam_time"].append(jam_time)
-        for key in ("detection_time", "survival_time", "shakes", "jam_grains_remaining"):
-            jams[key].append(np.atleast_1d(np.asarray(r[key])))
-        shake_start = np.atleast_1d(np.asarray(r["shake_start"], dtype=float))
-        shakes["shake_task"].append(np.full(shake_start.size, k, dtype=np.int64))
-        shakes["shake_start"].append(shake_start)
-        series.append((k, np.asarray(r["sample_time"], dtype=float),
-                       np.asarray(r["grains_remaining"], dtype=np.int64)))
-        if isinstance(r.get("fields"), dict):
-            fields[k] = r["fields"]
+        for key, value in record.scalars.items():
+            per_task[key][k] = value
+        if not record.arrays:
+            continue  # failed: status, error and rank only
+        a = record.arrays
+        jams["jam_task"].append(np.full(a["jam_time"].size, k, dtype=np.int64))
+        for key in ("jam_time", "detection_time", "survival_time", "shakes",
+                    "jam_grains_remaining"):
+            jams[key].append(a[key])
+        shakes["shake_task"].append(np.full(a["shake_start"].size, k, dtype=np.int64))
+        shakes["shake_start"].append(a["shake_start"])
+        series.append((k, a["sample_time"], a["grains_remaining"]))
+        if record.fields is not None:
+            fields[k] = record.fields
 
     # N(t) on a common axis: the finest sample interval, up to the latest sample of any task.
     intervals = [points[t.point].scene_dict["sample_interval"] for t in tasks]
@@ -142,6 +125,177 @@ def build_dataset(store: Store, grid: Grid):
         scene={key: [points[t.point].scene_dict[key] for t in tasks] for key in scene_coords},
         attrs=_attributes(store, grid), fields=_fields(fields, n) if fields else None,
         scene_parameters=varying)
+
+
+SHARD_TASKS = 500
+"""Task records per gather-cache shard: a killed gather re-reads fewer task files than this."""
+
+_ARRAYS = ("jam_time", "detection_time", "survival_time", "shakes", "jam_grains_remaining",
+           "shake_start", "sample_time", "grains_remaining")
+
+
+@dataclass
+class TaskRecord:
+    """What the dataset takes from one task file: per-task ``scalars`` (the names of
+    ``per_task`` in :func:`build_dataset`), for a finished task its jam, shake and N(t)
+    ``arrays`` and its coarse-grained ``fields`` (None without)."""
+
+    scalars: dict[str, Any]
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    fields: dict[str, np.ndarray] | None = None
+
+
+def read_task_record(store: Store, task, scene: dict[str, Any]) -> TaskRecord | None:
+    """The record of ``task`` from its file (one open), or None when the file is absent,
+    unreadable or another grid's (stale)."""
+    # Here, not at the top: importing campaign loads no kernel (the grid's Scenes have by now).
+    from kernel.scene import disk_mass
+
+    tf = store.load_task(task.task_id)
+    if tf is None or tf.meta.get("identity") != task.identity():
+        return None
+    rank = _float(tf.meta.get("rank"))
+    if tf.meta.get("outcome") != "done" or tf.result is None:
+        return TaskRecord({"rank": rank, "status": "failed",
+                           "error": str(tf.meta.get("error", ""))})
+    r = tf.result
+    scalars: dict[str, Any] = {"rank": rank, "status": str(r["status"])}
+    for key in _RESULT_FLOATS:
+        scalars[key] = _float(r.get(key))
+    diameters = np.asarray(r["grain_diameter"], dtype=float)
+    scalars["mean_diameter"] = float(diameters.mean()) if diameters.size else math.nan
+    scalars["grain_mass"] = float(np.sum(disk_mass(scene["density"], scene["thickness"],
+                                                   diameters)))
+    scalars["grains_exited"] = int(np.isfinite(np.asarray(r["exit_time"], dtype=float)).sum())
+    scalars["n_steps"] = int(r["n_steps"])
+    scalars["grain_steps"] = int(r["grain_steps"])
+    # Task files written before the settling cost was recorded lack these: missing.
+    for key in ("settle_grain_steps", "packing_from_cache"):
+        scalars[key] = _float(r.get(key))
+    arrays = {"jam_time": np.atleast_1d(np.asarray(r["jam_time"], dtype=float)),
+              "shake_start": np.atleast_1d(np.asarray(r["shake_start"], dtype=float)),
+              "sample_time": np.asarray(r["sample_time"], dtype=float),
+              "grains_remaining": np.asarray(r["grains_remaining"], dtype=np.int64)}
+    for key in ("detection_time", "survival_time", "shakes", "jam_grains_remaining"):
+        arrays[key] = np.atleast_1d(np.asarray(r[key]))
+    scalars["n_jams"] = arrays["jam_time"].size
+    scalars["final_flow_censored"] = int(_float(r.get("final_flow_time")) > 0)
+    fields = None
+    if isinstance(r.get("fields"), dict):
+        fields = {name: np.asarray(value) for name, value in r["fields"].items()}
+    return TaskRecord(scalars, arrays, fields)
+
+
+def task_records(store: Store, grid: Grid, tasks) -> list[TaskRecord | None]:
+    """The record of every task, in the order of ``tasks``: from the gather cache where the
+    task file is unchanged since it was read, else read now (and added to the cache a shard
+    at a time, so that a gather killed on the way resumes from there)."""
+    points = {p.index: p for p in grid.points}
+    cache = GatherCache(store)
+    stamps = cache.stamps()
+    cached = cache.load({t.task_id: stamps.get(t.task_id) for t in tasks})
+    records: list[TaskRecord | None] = []
+    new: dict[str, tuple[TaskRecord, tuple[int, int]]] = {}
+    for task in tasks:
+        if task.task_id in cached:
+            records.append(cached[task.task_id])
+            continue
+        stamp = stamps.get(task.task_id)
+        record = read_task_record(store, task, points[task.point].scene_dict) \
+            if stamp is not None else None
+        records.append(record)
+        if record is not None:
+            new[task.task_id] = (record, stamp)
+            if len(new) >= SHARD_TASKS:
+                cache.add(new)
+                new = {}
+    if new:
+        cache.add(new)
+    cache.drop_unused()
+    return records
+
+
+class GatherCache:
+    """Shards ``<output>/gather/part-NNNNNN.npz`` of task records, each with the stamp (size,
+    modification time in ns) of the task file it came from. A record counts only while its
+    task file still has that stamp (a task run again writes a new file) and its task is in the
+    grid (a task id is the hash of everything that determines the result, so a changed grid
+    has other ids); each shard is written to a temporary name and renamed, so a kill leaves
+    whole shards or none."""
+
+    def __init__(self, store: Store):
+        self.store = store
+        self.directory = store.root / "gather"
+        self._used: set[Path] = set()
+        self._next = 0
+
+    def stamps(self) -> dict[str, tuple[int, int]]:
+        """(size, mtime in ns) of every task file, from one listing of the tasks directory."""
+        out = {}
+        try:
+            with os.scandir(self.store.tasks_dir) as entries:
+                for e in entries:
+                    if e.name.endswith(".h5") and TMP_MARK not in e.name:
+                        st = e.stat()
+                        out[e.name[:-3]] = (st.st_size, st.st_mtime_ns)
+        except FileNotFoundError:
+            pass
+        return out
+
+    def _shards(self) -> list[Path]:
+        if not self.directory.is_dir():
+            return []
+        return sorted(p for p in self.directory.glob("part-*.npz") if TMP_MARK not in p.name)
+
+    def load(self, wanted: dict[str, tuple[int, int] | None]) -> dict[str, TaskRecord]:
+        """The cached records of the tasks in ``wanted`` (task id -> stamp of its file, None
+        without one) whose file still has that stamp."""
+        found: dict[str, TaskRecord] = {}
+        shards = self._shards()
+        if shards:
+            self._next = int(shards[-1].stem.split("-")[1]) + 1
+        for path in shards:
+            try:
+                with np.load(path, allow_pickle=False) as npz:
+                    index = json.loads(str(npz["index"]))
+                    for j, entry in enumerate(index):
+                        stamp = wanted.get(entry["task_id"])
+                        if stamp is None or tuple(entry["stamp"]) != tuple(stamp):
+                            continue
+                        arrays = {k: npz[f"{j}/{k}"] for k in entry["arrays"]}
+                        fields = ({k: npz[f"{j}/fields/{k}"] for k in entry["fields"]}
+                                  if entry["fields"] is not None else None)
+                        found[entry["task_id"]] = TaskRecord(entry["scalars"], arrays, fields)
+                        self._used.add(path)
+            except (OSError, ValueError, KeyError):
+                continue  # a damaged shard: its tasks are read again
+        return found
+
+    def add(self, records: dict[str, tuple[TaskRecord, tuple[int, int]]]) -> None:
+        """Write one shard of ``records`` (task id -> (record, stamp of its file))."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        index, arrays = [], {}
+        for j, (task_id, (record, stamp)) in enumerate(records.items()):
+            index.append({"task_id": task_id, "stamp": list(stamp), "scalars": record.scalars,
+                          "arrays": list(record.arrays),
+                          "fields": None if record.fields is None else list(record.fields)})
+            for name, value in record.arrays.items():
+                arrays[f"{j}/{name}"] = value
+            for name, value in (record.fields or {}).items():
+                arrays[f"{j}/fields/{name}"] = value
+        path = self.directory / f"part-{self._next:06d}.npz"
+        self._next += 1
+        tmp = tmp_name(path)
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, index=np.array(json.dumps(index)), **arrays)
+        commit_tmp(tmp, path)
+        self._used.add(path)
+
+    def drop_unused(self) -> None:
+        """Delete the shards none of whose records is current any more."""
+        for path in self._shards():
+            if path not in self._used:
+                path.unlink(missing_ok=True)
 
 
 def _fields(fields: dict[int, dict[str, Any]], n: int) -> dict[str, Any]:

@@ -344,7 +344,7 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
     costs = point_costs(grid)
     notes = []
     if options.fresh:
-        for name in ("tasks", "checkpoints", "report"):
+        for name in ("tasks", "checkpoints", "report", "gather"):
             shutil.rmtree(store.root / name, ignore_errors=True)
         for path in (store.history_path, store.history_path.with_suffix(".log"),
                      store.dataset_path, store.status_path, store.progress_path):

@@ -150,7 +150,8 @@ class Store:
     def remove_temporaries(self) -> int:
         """Delete temporary files left by killed runs; return how many."""
         count = 0
-        for d in (self.root, self.tasks_dir, self.checkpoints_dir, self.packings_dir):
+        for d in (self.root, self.tasks_dir, self.checkpoints_dir, self.packings_dir,
+                  self.root / "gather"):
             if d.is_dir():
                 for p in d.iterdir():
                     if TMP_MARK in p.name:

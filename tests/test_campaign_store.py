@@ -338,3 +338,81 @@ def test_gather_opens_each_task_file_once(tmp_path, monkeypatch):
     gather(output)
     task_files = [p for p in opened if p.endswith(".h5")]
     assert sorted(task_files) == sorted(str(store.task_path(t.task_id)) for t in tasks[:3])
+
+
+def test_a_killed_gather_resumes_reading_only_the_task_files_it_had_not_read(tmp_path,
+                                                                             monkeypatch):
+    """A gather killed after two shards of three task records reads only the remaining task
+    files when run again, each once, and builds the dataset a gather from scratch builds; a
+    gather after that opens nothing, one after a task ran again (or a new one finished) reads
+    only those, and the records of a grid's tasks no longer in the grid are dropped."""
+    import pytest
+
+    import campaign.dataset as D
+
+    grid_text = GRID.replace("realizations = 2", "realizations = 5")
+    output = tmp_path / "out"
+    store = Store(output)
+    store.create()
+    atomic_write_text(store.grid_path, grid_text)
+    tasks = parse_grid(grid_text, tmp_path / "g.toml").tasks()
+    assert len(tasks) == 10
+    for k, task in enumerate(tasks[:9]):  # the last one pending
+        if k == 4:
+            store.write_task(task, {"outcome": "failed", "rank": 1, "error": "boom"}, None)
+        else:
+            store.write_task(task, {"outcome": "done", "rank": k % 2},
+                             synthetic_result(k % 3, 4 + k, fields=k % 2 == 0))
+    reference = xr.load_dataset(gather(output))
+    import shutil
+
+    shutil.rmtree(output / "gather")
+    (output / "campaign.nc").unlink()
+
+    monkeypatch.setattr(D, "SHARD_TASKS", 3)
+    opened: list[str] = []
+    real_load = Store.load_task
+
+    def killed_at_the_eighth(self, task_id):
+        if len(opened) == 7:
+            raise KeyboardInterrupt  # the kill, while reading the eighth task file
+        opened.append(task_id)
+        return real_load(self, task_id)
+
+    monkeypatch.setattr(Store, "load_task", killed_at_the_eighth)
+    with pytest.raises(KeyboardInterrupt):
+        gather(output)
+    assert len(list((output / "gather").glob("part-*.npz"))) == 2
+    assert not (output / "campaign.nc").exists()
+
+    def counting(self, task_id):
+        opened.append(task_id)
+        return real_load(self, task_id)
+
+    monkeypatch.setattr(Store, "load_task", counting)
+    opened.clear()
+    resumed = xr.load_dataset(gather(output))
+    assert opened == [t.task_id for t in tasks[6:9]]  # unread; the pending one has no file
+    for ds in (reference, resumed):
+        for name in ("gathered", "history"):
+            ds.attrs.pop(name)
+    xr.testing.assert_identical(resumed, reference)
+
+    opened.clear()
+    gather(output)
+    assert opened == []
+    store.write_task(tasks[1], {"outcome": "done", "rank": 0}, synthetic_result(5, 3))
+    store.write_task(tasks[9], {"outcome": "done", "rank": 1}, synthetic_result(1, 6))
+    opened.clear()
+    ds = xr.load_dataset(gather(output))
+    assert opened == [tasks[1].task_id, tasks[9].task_id]
+    assert list(ds["jam_count"].values)[:2] == [0, 5] and ds["jam_count"].values[9] == 1
+
+    # Other seeds: other task ids (the hash of what determines a result), none with a file.
+    atomic_write_text(store.grid_path, grid_text.replace("seed = 9", "seed = 10"))
+    opened.clear()
+    ds = xr.load_dataset(gather(output))
+    assert opened == []
+    assert list(status_names(ds["status"])) == ["pending"] * 10
+    # Nothing current is left in the cache: its shards went.
+    assert not list((output / "gather").glob("part-*.npz"))
