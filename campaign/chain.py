@@ -8,6 +8,7 @@ parsing is here, where it is tested::
     python -m campaign.chain slurm-end JOB_ID                 the job's end (Unix time)
     python -m campaign.chain pbs-walltime JOB_ID              the job's walltime (seconds)
     python -m campaign.chain pbs-resubmit JOB_ID SUBMIT       qsub options rebuilt from the job
+    python -m campaign.chain slurm-resubmit JOB_ID SUBMIT     sbatch options and script, likewise
 
 ``decide`` reads the status file the campaign wrote (:func:`campaign.store.write_status`),
 prints ``resubmit`` or ``stop`` followed by the reason, and exits with the campaign's own exit
@@ -168,6 +169,61 @@ def pbs_resubmit(job: str, submit: int) -> list[str]:
     return options
 
 
+def scontrol_record(job: str) -> dict[str, str]:
+    """``scontrol show job -o JOB`` as a dict: one line of ``Key=Value`` fields separated by
+    spaces (a value such as Command's may hold spaces: a field starts only where a space is
+    followed by ``Key=``)."""
+    text = _run(["scontrol", "show", "job", "-o", job]).strip()
+    record = {}
+    for field in re.split(r" +(?=[A-Za-z][A-Za-z0-9_/:]*=)", text):
+        key, sep, value = field.partition("=")
+        if sep:
+            record[key] = value.strip()
+    if "JobId" not in record:
+        raise RuntimeError(f"`scontrol show job -o {job}` gives no job record: {text[:200]!r}")
+    return record
+
+
+def _given(value: str | None) -> bool:
+    return bool(value) and value not in ("(null)", "N/A", "None", "Unknown")
+
+
+# scontrol field -> sbatch option, for the fields a user sets and sbatch takes back as they are.
+SLURM_OPTIONS = (("JobName", "--job-name"), ("Partition", "--partition"),
+                 ("Account", "--account"), ("QOS", "--qos"), ("Reservation", "--reservation"),
+                 ("Features", "--constraint"), ("WorkDir", "--chdir"), ("StdOut", "--output"))
+
+
+def slurm_resubmit(job: str, submit: int) -> list[str]:
+    """sbatch options and the batch script that give a new job what this one had (for when
+    ``scontrol requeue`` is refused): name, partition, account, QOS, reservation, constraint,
+    nodes, tasks, CPUs per task, tasks per node, time limit, memory, working directory and
+    log; the environment of this job with HOPPERFLOW_SUBMIT set to ``submit``. The script
+    (Command) comes last, as sbatch takes it."""
+    record = scontrol_record(job)
+    options = [f"{flag}={record[key]}" for key, flag in SLURM_OPTIONS if _given(record.get(key))]
+    if _given(record.get("StdErr")) and record.get("StdErr") != record.get("StdOut"):
+        options.append(f"--error={record['StdErr']}")
+    for key, flag in (("NumNodes", "--nodes"), ("NumTasks", "--ntasks"),
+                      ("CPUs/Task", "--cpus-per-task")):
+        if re.fullmatch(r"\d+(-\d+)?", record.get(key, "")):
+            options.append(f"{flag}={record[key]}")
+    per_node = record.get("NtasksPerN:B:S:C", "").split(":")[0]
+    if per_node.isdigit() and int(per_node) > 0:
+        options.append(f"--ntasks-per-node={per_node}")
+    if re.fullmatch(r"(\d+-)?\d+(:\d+){0,2}", record.get("TimeLimit", "")):
+        options.append(f"--time={record['TimeLimit']}")
+    for key, flag in (("MinMemoryCPU", "--mem-per-cpu"), ("MinMemoryNode", "--mem")):
+        if re.fullmatch(r"[1-9]\d*[KMGT]?", record.get(key, "")):
+            options.append(f"{flag}={record[key]}")
+    options.append(f"--export=ALL,HOPPERFLOW_SUBMIT={submit}")
+    script = record.get("Command", "").split(" ")[0]
+    if not _given(script):
+        raise RuntimeError(f"`scontrol show job -o {job}` gives no Command (the batch script "
+                           "file; a script piped to sbatch has none)")
+    return options + [script]
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     usage = __doc__.split("::", 1)[1].split("``decide``")[0]
@@ -189,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if command == "pbs-walltime" and len(args) == 1:
             print(f"{pbs_walltime(args[0]):.0f}")
+            return 0
+        if command == "slurm-resubmit" and len(args) == 2:
+            print("\n".join(slurm_resubmit(args[0], int(args[1]))))
             return 0
         if command == "pbs-resubmit" and len(args) == 2:
             print("\n".join(pbs_resubmit(args[0], int(args[1]))))

@@ -19,7 +19,7 @@
 # - Numba's cache on node-local disk ($TMPDIR or /tmp), filled once per node
 #   (`campaign warm`); HDF5 file locking off (see docs/clusters.md).
 #   HOPPERFLOW_VENV, HOPPERFLOW_MODULES, HOPPERFLOW_OUTPUT, HOPPERFLOW_MAX_SUBMITS,
-#   HOPPERFLOW_WARN_SECONDS, HOPPERFLOW_NUMBA_CACHE: as in jobs/slurm.sh.
+#   HOPPERFLOW_WARN_SECONDS, HOPPERFLOW_NUMBA_CACHE, HOPPERFLOW_JOBS: as in jobs/slurm.sh.
 #
 #PBS -N hopperflow
 #PBS -l select=2:ncpus=32:mpiprocs=32
@@ -31,22 +31,12 @@ START=$(date +%s)
 : "${GRID:?submit with qsub -v GRID=path/to/grid.toml jobs/pbs.sh}"
 cd "${PBS_O_WORKDIR:-.}" || exit 2
 
-if [ -n "${HOPPERFLOW_MODULES:-}" ]; then
-    module load ${HOPPERFLOW_MODULES} || { echo "== error: module load ${HOPPERFLOW_MODULES} failed"; exit 2; }
-fi
-VENV=${HOPPERFLOW_VENV:-$PWD/.venv}
-source "$VENV/bin/activate" || { echo "== error: no virtual environment at $VENV"; exit 2; }
-
+# The node environment, the campaign's options and the end of a job, shared with jobs/slurm.sh.
+COMMON=${HOPPERFLOW_JOBS:-$PWD/jobs}/common.sh
+source "$COMMON" || { echo "== error: ${COMMON} not found: submit from the repository root" \
+                           "or set HOPPERFLOW_JOBS to its jobs/ directory"; exit 2; }
 JOB=${PBS_JOBID%%.*}
-if [ -n "${HOPPERFLOW_NUMBA_CACHE:-}" ]; then
-    export NUMBA_CACHE_DIR=$HOPPERFLOW_NUMBA_CACHE
-    CLEAN_CACHE=0
-else
-    export NUMBA_CACHE_DIR="${TMPDIR:-/tmp}/hopperflow-numba-${JOB}"
-    CLEAN_CACHE=1
-fi
-export HDF5_USE_FILE_LOCKING=FALSE
-export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
+hf_environment "$JOB"
 SUBMIT=${HOPPERFLOW_SUBMIT:-1}
 MAX_SUBMITS=${HOPPERFLOW_MAX_SUBMITS:-20}
 NODES=$(sort -u "$PBS_NODEFILE" | wc -l)
@@ -56,16 +46,8 @@ rm -f "$STATUS"
 echo "== $(date -u +%FT%TZ) job ${PBS_JOBID} (submission ${SUBMIT}/${MAX_SUBMITS}):" \
      "${NODES} nodes, ${RANKS} ranks, grid ${GRID}"
 
-ARGS=()
 read -r -a EXTRA <<< "${HOPPERFLOW_ARGS:-}"   # words, not globs
-for arg in "${EXTRA[@]}"; do
-    if [ "$SUBMIT" -gt 1 ] && { [ "$arg" = --fresh ] || [ "$arg" = --retry-failed ]; }; then
-        echo "== ${arg} applied to the first job of the chain; not repeated"
-        continue
-    fi
-    ARGS+=("$arg")
-done
-[ -n "${HOPPERFLOW_OUTPUT:-}" ] && ARGS+=(--output "$HOPPERFLOW_OUTPUT")
+hf_campaign_args "$SUBMIT" "${EXTRA[@]}"
 if WALLTIME=$(python -m campaign.chain pbs-walltime "$PBS_JOBID"); then
     ARGS+=(--deadline "$(python -m campaign.chain deadline "$START" $((START + WALLTIME)) "${HOPPERFLOW_WARN_SECONDS:-600}")")
 else
@@ -81,34 +63,12 @@ mpirun -n "$NODES" --map-by ppr:1:node campaign warm 2>/dev/null \
     || mpirun -n "$NODES" -ppn 1 campaign warm || exit 1
 
 mpirun -n "$RANKS" campaign "$GRID" "${ARGS[@]}" --status-file "$STATUS" &
-launcher=$!
-trapped=0
-terminated=0
-trap 'trapped=1; terminated=1; kill -TERM "$launcher" 2>/dev/null' TERM
-while :; do  # a trapped signal interrupts `wait`: wait again for the launcher's own status
-    trapped=0
-    wait "$launcher"
-    status=$?
-    [ "$trapped" = 1 ] || break
-done
-trap - TERM
-
-# The campaign's own exit status, from its status file (the launcher may report any rank's).
-decision=$(python -m campaign.chain decide "$STATUS" "$status")
-status=$?
-echo "== $(date -u +%FT%TZ) campaign exit status ${status}; ${decision}"
-rm -f "$STATUS"
+hf_wait $!
+hf_decide "$STATUS"
 # The node-local Numba cache goes with the job (as in slurm.sh).
 if [ "$CLEAN_CACHE" = 1 ]; then
     mpirun -n "$NODES" --map-by ppr:1:node rm -rf "$NUMBA_CACHE_DIR" 2>/dev/null \
         || mpirun -n "$NODES" -ppn 1 rm -rf "$NUMBA_CACHE_DIR" || true
-fi
-# SIGTERM to this shell means the job was cancelled (scancel/qdel), or that the walltime came
-# before the deadline had stopped the campaign: either way the user must decide.
-if [ "$terminated" = 1 ] && [[ $decision == resubmit:* ]]; then
-    echo "== this job got SIGTERM (cancelled, or its walltime came before the deadline: raise" \
-         "HOPPERFLOW_WARN_SECONDS); not resubmitting; submit again to resume"
-    decision="stop: terminated"
 fi
 case $decision in
     resubmit:*)

@@ -10,7 +10,10 @@
 #   reaches the ranks, not only this shell) does the same under srun, as a second guard.
 # - The chain: the campaign writes how it ended to a status file; this script requeues the job
 #   (`scontrol requeue`: same job id, nodes, time, account, partition, arguments) only when the
-#   campaign was interrupted with work left. A finished campaign, one with only permanent
+#   campaign was interrupted with work left. Where requeue is refused (disabled by the site,
+#   or the job not requeueable), it submits a new job with sbatch, its options rebuilt from
+#   this job's record (`scontrol show job`: name, partition, account, QOS, nodes, tasks, time,
+#   memory, constraint, log) and the same arguments; the log names each refusal. A finished campaign, one with only permanent
 #   failures left, a bad grid file, a crash (no status written) or HOPPERFLOW_MAX_SUBMITS jobs
 #   end the chain, with the reason in the log. --fresh and --retry-failed act on the first job
 #   only (requeued jobs run this script with the same arguments).
@@ -32,6 +35,8 @@
 #   HOPPERFLOW_MAX_SUBMITS  jobs in the chain at most (default 20)
 #   HOPPERFLOW_WARN_SECONDS seconds before the walltime to checkpoint (default 600)
 #   HOPPERFLOW_NUMBA_CACHE  a persistent Numba cache directory instead of the per-job one
+#   HOPPERFLOW_JOBS         directory of jobs/common.sh, the part shared with jobs/pbs.sh
+#                           (default: jobs/ of the submit directory)
 #
 #SBATCH --job-name=hopperflow
 #SBATCH --nodes=2
@@ -47,24 +52,17 @@ set -uo pipefail
 START=$(date +%s)
 GRID=${1:?usage: sbatch jobs/slurm.sh GRID.toml [campaign options]}
 shift
+GIVEN=("$@")   # as submitted: a job submitted anew gets them all (the next job drops --fresh)
 cd "${SLURM_SUBMIT_DIR:-.}" || exit 2
 
-if [ -n "${HOPPERFLOW_MODULES:-}" ]; then
-    module load ${HOPPERFLOW_MODULES} || { echo "== error: module load ${HOPPERFLOW_MODULES} failed"; exit 2; }
-fi
-VENV=${HOPPERFLOW_VENV:-$PWD/.venv}
-source "$VENV/bin/activate" || { echo "== error: no virtual environment at $VENV"; exit 2; }
-
-if [ -n "${HOPPERFLOW_NUMBA_CACHE:-}" ]; then
-    export NUMBA_CACHE_DIR=$HOPPERFLOW_NUMBA_CACHE
-    CLEAN_CACHE=0
-else
-    export NUMBA_CACHE_DIR="${TMPDIR:-/tmp}/hopperflow-numba-${SLURM_JOB_ID}"
-    CLEAN_CACHE=1
-fi
-export HDF5_USE_FILE_LOCKING=FALSE
-export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1      # one core per rank
-SUBMIT=$(( ${SLURM_RESTART_COUNT:-0} + 1 ))
+# The node environment, the campaign's options and the end of a job, shared with jobs/pbs.sh.
+COMMON=${HOPPERFLOW_JOBS:-$PWD/jobs}/common.sh
+source "$COMMON" || { echo "== error: ${COMMON} not found: submit from the repository root" \
+                           "or set HOPPERFLOW_JOBS to its jobs/ directory"; exit 2; }
+hf_environment "$SLURM_JOB_ID"
+# Requeues count in SLURM_RESTART_COUNT; a job submitted anew when a requeue was refused gets
+# its place in the chain in HOPPERFLOW_SUBMIT.
+SUBMIT=$(( ${HOPPERFLOW_SUBMIT:-1} + ${SLURM_RESTART_COUNT:-0} ))
 MAX_SUBMITS=${HOPPERFLOW_MAX_SUBMITS:-20}
 LAUNCHER=${HOPPERFLOW_LAUNCHER:-srun}
 STATUS="$PWD/.hopperflow-${SLURM_JOB_ID}.status.json"
@@ -73,15 +71,7 @@ rm -f "$STATUS"
 echo "== $(date -u +%FT%TZ) job ${SLURM_JOB_ID} (submission ${SUBMIT}/${MAX_SUBMITS}):" \
      "${SLURM_NNODES} nodes, ${SLURM_NTASKS} ranks, grid ${GRID}, launcher ${LAUNCHER}"
 
-ARGS=()
-for arg in "$@"; do
-    if [ "$SUBMIT" -gt 1 ] && { [ "$arg" = --fresh ] || [ "$arg" = --retry-failed ]; }; then
-        echo "== ${arg} applied to the first job of the chain; not repeated"
-        continue
-    fi
-    ARGS+=("$arg")
-done
-[ -n "${HOPPERFLOW_OUTPUT:-}" ] && ARGS+=(--output "$HOPPERFLOW_OUTPUT")
+hf_campaign_args "$SUBMIT" "$@"
 if END=$(python -m campaign.chain slurm-end "$SLURM_JOB_ID"); then
     ARGS+=(--deadline "$(python -m campaign.chain deadline "$START" "$END" "${HOPPERFLOW_WARN_SECONDS:-600}")")
 else
@@ -99,35 +89,10 @@ case $LAUNCHER in
     mpirun) mpirun -n "${SLURM_NTASKS}" campaign "$GRID" "${ARGS[@]}" --status-file "$STATUS" & ;;
     *)      echo "== error: HOPPERFLOW_LAUNCHER=${LAUNCHER}: expected srun or mpirun"; exit 2 ;;
 esac
-launcher=$!
-# SIGTERM at the walltime (or scancel) reaches this shell too: pass it on, then keep waiting
-# for the launcher's own exit status (a trapped signal interrupts `wait`).
-trapped=0
-terminated=0
-trap 'trapped=1; terminated=1; kill -TERM "$launcher" 2>/dev/null' TERM
-trap 'trapped=1; kill -USR1 "$launcher" 2>/dev/null' USR1
-while :; do
-    trapped=0
-    wait "$launcher"
-    status=$?
-    [ "$trapped" = 1 ] || break
-done
-trap - TERM USR1
-
-# The campaign's own exit status, from its status file (the launcher may report any rank's).
-decision=$(python -m campaign.chain decide "$STATUS" "$status")
-status=$?
-echo "== $(date -u +%FT%TZ) campaign exit status ${status}; ${decision}"
-rm -f "$STATUS"
+hf_wait $! USR1
+hf_decide "$STATUS"
 if [ "$CLEAN_CACHE" = 1 ]; then
     srun --ntasks-per-node=1 --ntasks="${SLURM_NNODES}" rm -rf "$NUMBA_CACHE_DIR" || true
-fi
-# SIGTERM to this shell means the job was cancelled (scancel/qdel), or that the walltime came
-# before the deadline had stopped the campaign: either way the user must decide.
-if [ "$terminated" = 1 ] && [[ $decision == resubmit:* ]]; then
-    echo "== this job got SIGTERM (cancelled, or its walltime came before the deadline: raise" \
-         "HOPPERFLOW_WARN_SECONDS); not resubmitting; submit again to resume"
-    decision="stop: terminated"
 fi
 case $decision in
     resubmit:*)
@@ -136,9 +101,27 @@ case $decision in
         elif out=$(scontrol requeue "$SLURM_JOB_ID" 2>&1); then
             echo "== requeued job ${SLURM_JOB_ID} (submission $((SUBMIT + 1)) of at most ${MAX_SUBMITS})"
         else
-            echo "== error: the resubmission was refused (scontrol requeue ${SLURM_JOB_ID}: ${out});" \
-                 "submit the same command again to resume"
-            exit 6
+            echo "== warning: scontrol requeue ${SLURM_JOB_ID} was refused (${out});" \
+                 "submitting a new job with this job's options instead"
+            if ! options=$(python -m campaign.chain slurm-resubmit "$SLURM_JOB_ID" $((SUBMIT + 1))); then
+                echo "== error: the requeue was refused and this job's options could not be read" \
+                     "back from scontrol (see above); not resubmitting: submit the same sbatch" \
+                     "command again to resume"
+                exit 6
+            fi
+            mapfile -t SBATCH_ARGS <<< "$options"
+            # Without this job's SLURM_* variables: sbatch would hand them to the new job, whose
+            # srun would take them for its own (e.g. a memory request it did not make).
+            if out=$(for v in $(compgen -e); do [[ $v == SLURM_* ]] && unset "$v"; done
+                     sbatch "${SBATCH_ARGS[@]}" "$GRID" "${GIVEN[@]}" 2>&1); then
+                echo "== resubmitted: ${out} (submission $((SUBMIT + 1)) of at most ${MAX_SUBMITS};" \
+                     "sbatch ${SBATCH_ARGS[*]})"
+            else
+                echo "== error: the resubmission was refused twice: scontrol requeue ${SLURM_JOB_ID}" \
+                     "(see above), then sbatch ${SBATCH_ARGS[*]} (${out}); submit the same sbatch" \
+                     "command again to resume"
+                exit 6
+            fi
         fi ;;
 esac
 exit $status

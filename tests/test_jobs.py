@@ -88,15 +88,25 @@ def save(job, record):  # atomically: the scheduler polls the record while a job
 SBATCH = COMMON + r'''
 argv = sys.argv[1:]
 log("sbatch", argv)
-if os.environ.get("HF_FAIL_SBATCH"):
-    sys.exit("sbatch: error: Batch job submission failed: Invalid account")
+refused = STATE / "refuse-sbatch"  # written by a test: refuse every submission from then on
+if os.environ.get("HF_FAIL_SBATCH") or refused.exists():
+    sys.exit("sbatch: error: Batch job submission failed: Invalid account or account/partition "
+             "combination specified")
 i = 0
 while i < len(argv) and argv[i].startswith("-"):
     i += 1
+env, cwd = dict(os.environ), os.getcwd()
+for option in argv[:i]:
+    name, _, value = option.partition("=")
+    if name == "--export":  # ALL,NAME=VALUE,...: the submitting environment and these
+        assert value.startswith("ALL"), "the stand-in exports ALL"
+        env.update(item.split("=", 1) for item in value.split(",")[1:])
+    elif name == "--chdir":
+        cwd = value
 job = next_id()
 save(job, {"id": str(job), "kind": "slurm", "script": Path(argv[i]).read_text(),
-           "args": argv[i + 1:], "options": argv[:i], "cwd": os.getcwd(),
-           "env": dict(os.environ), "restarts": 0})
+           "command": str(Path(argv[i]).resolve()), "args": argv[i + 1:],
+           "options": argv[:i], "cwd": cwd, "env": env, "restarts": 0})
 print(f"Submitted batch job {job}")
 '''
 
@@ -146,12 +156,22 @@ log("scontrol", argv)
 if argv[:2] == ["show", "job"]:
     job = load([a for a in argv[2:] if not a.startswith("-")][0])
     end = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(job["end"]))
-    print(f"JobId={job['id']} JobName={job['name']} Restarts={job['restarts']} "
-          f"TimeLimit={job['time_limit']} EndTime={end} NumNodes={job['nodes']} "
-          f"NumTasks={job['ntasks']} Account={job.get('account', '(null)')}")
+    limit = int(job["limit"])
+    # The fields of a real `scontrol show job -o` that slurm-resubmit reads, in its order and
+    # formats (TimeLimit as [D-]HH:MM:SS, the script's arguments after Command).
+    print(f"JobId={job['id']} JobName={job['name']} UserId=u(1000) Account={job['account']} "
+          f"QOS=normal JobState=RUNNING Requeue=1 Restarts={job['restarts']} "
+          f"TimeLimit={limit // 3600:02d}:{limit % 3600 // 60:02d}:{limit % 60:02d} "
+          f"EndTime={end} Partition={job['partition']} NodeList=localhost "
+          f"NumNodes={job['nodes']} NumCPUs={job['ntasks']} NumTasks={job['ntasks']} "
+          f"CPUs/Task={job['cpus_per_task']} ReqB:S:C:T=0:0:*:* "
+          f"NtasksPerN:B:S:C={job['ntasks_per_node']}:0:*:* MinCPUsNode=1 "
+          f"MinMemoryCPU={job['mem_per_cpu']} Features=(null) Reservation=(null) "
+          f"Command={' '.join([job['command'], *job['args']])} WorkDir={job['cwd']} "
+          f"StdErr={job['log']} StdIn=/dev/null StdOut={job['log']}")
 elif argv[:1] == ["requeue"]:
     if os.environ.get("HF_FAIL_REQUEUE"):
-        sys.exit(f"Requested operation is presently disabled for job {argv[1]}")
+        sys.exit(f"scontrol: error: Requested operation is presently disabled for job {argv[1]}")
     job = load(argv[1])
     job["requeue"] = True
     save(argv[1], job)
@@ -312,8 +332,12 @@ class Scheduler:
         log = Path(record["cwd"]) / options.get("output", "slurm-%j.out") \
             .replace("%x", name).replace("%j", job)
         start = time.time()
-        record.update(end=start + limit, name=name, time_limit=options.get("time"),
-                      nodes=nodes, ntasks=ntasks, account=options.get("account", "(null)"))
+        record.update(end=start + limit, name=name, limit=limit, nodes=nodes, ntasks=ntasks,
+                      account=options.get("account", "(null)"),
+                      partition=options.get("partition", "debug"),
+                      cpus_per_task=int(options.get("cpus-per-task", 1)),
+                      ntasks_per_node=int(options.get("ntasks-per-node", 0)),
+                      mem_per_cpu=options.get("mem-per-cpu", "1000M"), log=str(log))
         self._save(job, record)
         env = {**record["env"], "SLURM_JOB_ID": job, "SLURM_SUBMIT_DIR": record["cwd"],
                "SLURM_NNODES": str(nodes), "SLURM_JOB_NUM_NODES": str(nodes),
@@ -454,7 +478,7 @@ def setup_campaign(tmp_path: Path, realizations: int = 6, max_time: float = 3.0,
         max_time = 20.0
     submit = tmp_path / "submit"
     (submit / "jobs").mkdir(parents=True)
-    for name in ("slurm.sh", "pbs.sh"):
+    for name in ("slurm.sh", "pbs.sh", "common.sh"):
         shutil.copy(ROOT / "jobs" / name, submit / "jobs" / name)
     (submit / "grid.toml").write_text(GRID.format(realizations=realizations,
                                                   max_time=max_time, extra=extra,
@@ -507,25 +531,57 @@ def test_slurm_warning_reaches_every_rank_and_the_chain_requeues_until_complete(
     assert (output / "packings").is_dir() and not list((output / "packings").iterdir())
 
 
-def test_slurm_mpirun_launcher_stops_by_the_deadline_and_a_refused_requeue_is_reported(
+def test_slurm_mpirun_launcher_stops_by_the_deadline_and_a_refused_requeue_falls_back_to_sbatch(
         scheduler, tmp_path):
     """Under mpirun no Slurm signal reaches the ranks (Hydra's proxies are the step); the
     deadline the script derives from the job's EndTime (scontrol) checkpoints in time. A
-    refused `scontrol requeue` ends the chain with its message and exit status 6."""
+    refused `scontrol requeue` is reported and the chain goes on as a new job, submitted with
+    sbatch and the options read back from `scontrol show job`: same size, time, account,
+    partition, log, script and arguments, and its place in the chain (the cap still holds)."""
     submit, output = setup_campaign(tmp_path, realizations=2, long=True)
     job = scheduler.submit(["sbatch", "--nodes=1", "--ntasks-per-node=2", "--time=0:14",
-                            "jobs/slurm.sh", "grid.toml", "--no-report"],
+                            "--account=ab123", "--partition=short", "jobs/slurm.sh",
+                            "grid.toml", "--fresh", "--no-report"],
                            submit, HOPPERFLOW_OUTPUT=str(output), HOPPERFLOW_LAUNCHER="mpirun",
-                           HOPPERFLOW_WARN_SECONDS="4", HF_FAIL_REQUEUE="1")
+                           HOPPERFLOW_WARN_SECONDS="4", HF_FAIL_REQUEUE="1",
+                           HOPPERFLOW_MAX_SUBMITS="2")
     runs = scheduler.run_all(job)
-    assert len(runs) == 1
-    log = read_log(runs[0])
+    assert len(runs) == 2, [read_log(r) for r in runs]
+    log = read_log(runs[-1])  # one log: the new job appends to the first one's
     assert runs[0]["seconds"] < 13, log
     assert "the deadline" in log and "checkpointing" in log
     assert ["show", "job", "-o", job] in [c["argv"] for c in scheduler.calls("scontrol")]
-    assert "resubmission was refused" in log and "presently disabled" in log
-    assert runs[0]["code"] == 6
+    assert f"scontrol requeue {job} was refused" in log and "presently disabled" in log
+    assert "resubmitted: Submitted batch job" in log
+    again = scheduler.calls("sbatch")[1]["argv"]
+    for option in ("--nodes=1", "--ntasks=2", "--ntasks-per-node=2", "--time=00:00:14",
+                   "--account=ab123", "--partition=short", "--job-name=hopperflow",
+                   f"--output={runs[0]['log']}", f"--chdir={submit}",
+                   "--export=ALL,HOPPERFLOW_SUBMIT=2"):
+        assert option in again, (option, again)
+    assert again[-4:] == [str(submit / "jobs" / "slurm.sh"), "grid.toml", "--fresh",
+                          "--no-report"]
+    new_job = scheduler.job(runs[1]["job"])
+    assert not any(k.startswith("SLURM_") for k in new_job["env"]), "this job's SLURM_* leaked"
+    assert f"job {runs[1]['job']} (submission 2/2)" in log
+    assert "--fresh applied to the first job of the chain; not repeated" in log
+    assert "2 submissions reached" in log and runs[1]["code"] == 3
     assert list((output / "checkpoints").glob("*.h5"))
+    assert json.loads((output / "status.json").read_text())["state"] == "interrupted"
+
+
+def test_slurm_requeue_and_sbatch_both_refused_end_the_chain_naming_both(scheduler, tmp_path):
+    submit, output = setup_campaign(tmp_path, realizations=1, long=True)
+    job = scheduler.submit(["sbatch", "--nodes=1", "--ntasks-per-node=2", "--time=0:12",
+                            "jobs/slurm.sh", "grid.toml", "--no-report"],
+                           submit, HOPPERFLOW_OUTPUT=str(output), HOPPERFLOW_WARN_SECONDS="4",
+                           HF_FAIL_REQUEUE="1")
+    (scheduler.state / "refuse-sbatch").write_text("")  # from now on: the chain's own sbatch
+    runs = scheduler.run_all(job)
+    log = read_log(runs[0])
+    assert len(runs) == 1 and runs[0]["code"] == 6, log
+    assert "presently disabled" in log and "Invalid account" in log
+    assert "the resubmission was refused twice" in log and "submit the same sbatch" in log
     assert json.loads((output / "status.json").read_text())["state"] == "interrupted"
 
 
@@ -875,3 +931,32 @@ def test_a_full_disk_stops_the_campaign_instead_of_failing_the_task(tmp_path, mo
     assert "Disk quota exceeded" in manager.fatal and not manager.complete()
     counts = history.counts()
     assert counts["failed"] == 0 and counts["pending"] == len(tasks)
+
+
+def test_slurm_resubmit_options_from_a_real_looking_scontrol_record(monkeypatch):
+    """`scontrol show job -o` of a running job: values with spaces (Command with the script's
+    arguments), (null) fields, a time limit in days, memory per node; a record without a batch
+    script is refused naming the field."""
+    record = ("JobId=8812 JobName=table 3 UserId=u(1000) GroupId=g(1000) MCS_label=N/A "
+              "Priority=1 Nice=0 Account=ab123 QOS=long JobState=RUNNING Reason=None "
+              "Requeue=0 Restarts=0 BatchFlag=1 RunTime=00:10:00 TimeLimit=1-12:00:00 "
+              "Partition=compute AllocNode:Sid=login1:77 ReqNodeList=(null) NodeList=n[01-04] "
+              "NumNodes=4 NumCPUs=128 NumTasks=128 CPUs/Task=1 ReqB:S:C:T=0:0:*:* "
+              "TRES=cpu=128,mem=500G,node=4 Socks/Node=* NtasksPerN:B:S:C=32:0:*:* "
+              "CoreSpec=* MinCPUsNode=32 MinMemoryNode=125G MinTmpDiskNode=0 "
+              "Features=ib&haswell DelayBoot=00:00:00 Reservation=(null) OverSubscribe=OK "
+              "Command=/home/u/hopperflow/jobs/slurm.sh grid.toml --retry-failed "
+              "WorkDir=/home/u/hopperflow StdErr=/home/u/hopperflow/hopperflow-table.log "
+              "StdIn=/dev/null StdOut=/home/u/hopperflow/hopperflow-table.log Power=")
+    monkeypatch.setattr(chain, "_run", lambda command: record)
+    options = chain.slurm_resubmit("8812", 5)
+    assert options == [
+        "--job-name=table 3", "--partition=compute", "--account=ab123", "--qos=long",
+        "--constraint=ib&haswell", "--chdir=/home/u/hopperflow",
+        "--output=/home/u/hopperflow/hopperflow-table.log", "--nodes=4", "--ntasks=128",
+        "--cpus-per-task=1", "--ntasks-per-node=32", "--time=1-12:00:00", "--mem=125G",
+        "--export=ALL,HOPPERFLOW_SUBMIT=5", "/home/u/hopperflow/jobs/slurm.sh"]
+    monkeypatch.setattr(chain, "_run", lambda command: record.replace(
+        "Command=/home/u/hopperflow/jobs/slurm.sh grid.toml --retry-failed", "Command=(null)"))
+    with pytest.raises(RuntimeError, match="no Command"):
+        chain.slurm_resubmit("8812", 5)
