@@ -163,8 +163,8 @@ VARIABLES: dict[str, Variable] = {
                                     "shake dimension", attrs={"sample_dimension": "shake"}),
     # jam
     "jam_task": Variable(("jam",), "i8", "1", "index on task of the jam's task"),
-    "jam_time": Variable(("jam",), "f8", "s", "time the jam began (last grain left the "
-                                              "monitor region)"),
+    "jam_time": Variable(("jam",), "f8", "s", "time the jam began (last grain fell through "
+                                              "the monitor region)"),
     "detection_time": Variable(("jam",), "f8", "s", "time the jam was detected"),
     "survival_time": Variable(("jam",), "f8", "s", "flowing time from the previous unjam (or "
                                                    "opening) to the jam"),

@@ -265,7 +265,8 @@ class Scene:
 
     @property
     def check_time(self) -> float:
-        """t_check = 2 √(d_l/g): an empty monitor region for this long is a jam, s."""
+        """t_check = 2 √(d_l/g): no grain falling through the monitor region for this long is a
+        jam, s."""
         return 2.0 * math.sqrt(self.large_diameter / GRAVITY)
 
     @property
