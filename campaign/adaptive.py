@@ -237,17 +237,30 @@ def outcome_from_result(result: Mapping[str, Any]) -> Outcome:
         except (TypeError, ValueError):
             return math.nan
 
-    jam_time = np.atleast_1d(np.asarray(result.get("jam_time", []), dtype=float))
-    survival = np.atleast_1d(np.asarray(result.get("survival_time", []), dtype=float))
     exit_time = np.asarray(result.get("exit_time", []), dtype=float)
-    final = number("final_flow_time")
+    return outcome(
+        n_jams=np.atleast_1d(np.asarray(result.get("jam_time", []), dtype=float)).size,
+        grains_discharged=int(np.isfinite(exit_time).sum()),
+        survival_time=result.get("survival_time", []),
+        final_flow_time=number("final_flow_time"), mass_flux=number("mass_flux"),
+        empty_time=number("empty_time"), wall_time=number("wall_time"),
+        packing_settle_wall_time=number("packing_settle_wall_time"),
+        settle_wall_time=number("settle_wall_time"))
+
+
+def outcome(*, n_jams, grains_discharged, survival_time, final_flow_time, mass_flux,
+            empty_time, wall_time, packing_settle_wall_time, settle_wall_time) -> Outcome:
+    """The :class:`Outcome` of a finished realization from the values its result records
+    (times in s, mass flux in kg/s): the flowing time is the survival times plus the final
+    flowing interval."""
+    survival = np.atleast_1d(np.asarray(survival_time, dtype=float))
+    final = float(final_flow_time)
     return Outcome(
-        n_jams=int(jam_time.size), grains_discharged=int(np.isfinite(exit_time).sum()),
+        n_jams=int(n_jams), grains_discharged=int(grains_discharged),
         flow_time=float(survival.sum() + (final if math.isfinite(final) else 0.0)),
-        mass_flux=number("mass_flux"), empty_time=number("empty_time"),
+        mass_flux=float(mass_flux), empty_time=float(empty_time),
         core_seconds=precision.realization_core_seconds(
-            number("wall_time"), number("packing_settle_wall_time"),
-            number("settle_wall_time")))
+            float(wall_time), float(packing_settle_wall_time), float(settle_wall_time)))
 
 
 def failed_outcome(compute_time: float) -> Outcome:

@@ -429,9 +429,26 @@ class Realization:
     @classmethod
     def load_checkpoint(cls, path: str | os.PathLike) -> "Realization":
         st, attrs = S.load(path)
-        scene = Scene.from_dict(json.loads(attrs["scene"]))
+        saved = json.loads(attrs["scene"])
+        if "rim_length" not in saved:
+            # Written before the outlet had a rim of its own: its walls have none, and the run
+            # continues as it began.
+            saved["rim_length"] = 0.0
+        scene = Scene.from_dict(saved)
         cache = attrs["cache_dir"] or False
         run = cls(scene, int(attrs["seed"]), packing_cache=cache)
+        if st["prm"].shape[0] == L.P_FALL_SPEED:
+            # Written before the monitor counted only falling grains (the slot is the last):
+            # continue under today's rule rather than read past the end of the vector.
+            st["prm"] = np.append(st["prm"], scene.monitor_fall_speed)
+        if st["prm"].shape[0] == L.P_RIM_X:
+            # Written before the rim's slots (the last three): a rim of length 0.
+            r_w = 0.5 * scene.wall_particle_diameter
+            st["prm"] = np.append(st["prm"], [0.5 * scene.outlet_width + r_w, 0.0,
+                                              scene.rim_friction])
+        if st["prm"].shape[0] != L.N_PRM:
+            raise ValueError(f"{path}: checkpoint holds {st['prm'].shape[0]} float parameters, "
+                             f"this version has {L.N_PRM}: it was written by another version")
         run.state = st
         run.phase = str(attrs["phase"])
         run.status = str(attrs["status"])
