@@ -41,7 +41,12 @@ from kernel.scene import Scene
 
 BENCH_SCENE = dict(n_grains=8750, hopper_width=0.43, outlet_width=0.045, wall_angle=60.0,
                    restitution=0.5, friction=0.8, wall_restitution=0.5, wall_friction=0.8,
-                   steps_per_collision=50.0)
+                   steps_per_collision=50.0, rim_length=0.0)
+"""The benchmark's scene: the default's grains, walls and contact law, without the calibrated
+rim (issue 9), whose own friction would make LAMMPS use its slower ``granular`` style (one set
+of coefficients is what lets it use gran/hooke/history and its OPENMP version); the rim is a
+dozen of the hopper's ~300 wall particles and a branch on the few wall contacts, so the cost of
+a step is that of the default scene."""
 
 
 def copy_state(st):
@@ -207,7 +212,8 @@ def lammps_best(inputs: dict, small_diameter: float, scan_steps: int, warmup_ste
 
     pair_style = choose_pair_style("auto", **{k: inputs[k] for k in (
         "normal_damping", "wall_normal_damping", "friction", "wall_friction")},
-        rim_friction=inputs["rim_friction"] if inputs["rim"].any() else None)
+        rim_friction=(inputs["rim_friction"] if np.any(inputs.get("rim", False))
+                      else None))
     # OPENMP has only gran/hooke/history/omp (no granular/omp).
     tried = ACCELERATORS if pair_style == "gran/hooke/history" else ("none",)
     styles = interleave({a: (lambda a=a: lammps_window(inputs, scan_steps, warmup_steps,
