@@ -132,16 +132,21 @@ def plot(table: list[dict], number: int, path: str, title: str) -> None:
         ax.fill_between(width[order], 0.95 * paper[order], 1.05 * paper[order], color="0.88",
                         label="published ± 5 %")
         ax.plot(width, paper, "o", color="k", mfc="none", ms=7, label="Kondic (2014), Table 4")
-        ax.errorbar(width, here, yerr=sd, fmt="s", color="#d62728", ms=5, capsize=3,
+        ax.errorbar(width, here, yerr=sd if sd.any() else None, fmt="s", color="#d62728", ms=5,
+                    capsize=3,
                     label="hopperflow (mean ± s.d. over seeds)")
         for x, y, e in zip(width, here, table):
-            ax.annotate(f"{100 * e['difference']:+.0f} %", (x, y), textcoords="offset points",
+            ax.annotate(f"{100 * e['difference']:+.1f} %", (x, y), textcoords="offset points",
                         xytext=(6, 4), fontsize=8, color="#d62728")
         ax.set_xlabel("outlet width D (cm)")
     else:
         x = np.arange(len(table))
         ax.bar(x - 0.2, paper, 0.4, color="0.7", label="Kondic (2014), Table 2")
-        ax.bar(x + 0.2, here, 0.4, yerr=sd, color="#d62728", capsize=3, label="hopperflow")
+        ax.bar(x + 0.2, here, 0.4, yerr=sd if sd.any() else None, color="#d62728", capsize=3,
+               label="hopperflow")
+        for xi, y, e in zip(x, here, table):
+            ax.annotate(f"{100 * e['difference']:+.1f} %", (xi + 0.2, y), ha="center",
+                        textcoords="offset points", xytext=(0, 3), fontsize=8, color="#d62728")
         ax.set_xticks(x)
         ax.set_xticklabels([e["label"].replace(", ", "\n") for e in table], fontsize=8)
         ax.set_ylim(0.0, 1.25 * max(np.nanmax(paper), np.nanmax(here)))
