@@ -226,6 +226,10 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
     "friction": ("1", "friction coefficient between grains"),
     "wall_restitution": ("1", "normal restitution between grains and walls"),
     "wall_friction": ("1", "friction coefficient between grains and walls"),
+    "rim_length": ("m", "length of the outlet's edge (rim) from each rim particle's centre"),
+    "rim_friction": ("1", "friction coefficient between grains and the rim's particles"),
+    "rim_particle_spacing": ("1", "centre distance of the rim's particles in wall-particle "
+                                  "diameters"),
     "friction_model": (None, "friction model (static or kinetic)"),
     "tangential_stiffness_ratio": ("1", "tangential to normal stiffness of the static "
                                         "friction model"),
