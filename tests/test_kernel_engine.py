@@ -15,7 +15,10 @@ from kernel.system import System
 from naive import naive_forces
 
 SMALL = dict(n_grains=150, hopper_width=0.08, outlet_width=0.025, wall_angle=45.0,
-             max_time=20.0)
+             max_time=20.0, rim_length=0.0)
+"""A small hopper whose walls are all alike (no rim of their own): the naive reference forces
+use μ_w for every wall particle, and its 2.1 cm variant jams within a few seconds (the
+default frictionless rim makes jams there rare)."""
 
 
 def _flowing(scene, seed=3, t=0.05):
@@ -393,7 +396,7 @@ def test_rim_is_its_own_row_at_the_outlet_edge(angle):
     spacing, on the wall side (never the lid); outside it the wall is as without a rim."""
     from kernel.geometry import build_hopper, rim_mask
 
-    plain = Scene(wall_angle=angle, outlet_width=0.027, hopper_width=0.12)
+    plain = Scene(wall_angle=angle, outlet_width=0.027, hopper_width=0.12, rim_length=0.0)
     scene = plain.replace(rim_length=0.024, rim_friction=0.0, rim_particle_spacing=0.5)
     hopper = build_hopper(scene, 0.1)
     rim = rim_mask(hopper.wall_position, scene)

@@ -30,6 +30,7 @@ def _incline(angle_deg):
 def _slide(angle_deg, friction, rolling, integrator="gear4", settle=0.03, measure=0.08,
            model="static", **scene_extra):
     wall, along, normal = _incline(angle_deg)
+    scene_extra.setdefault("rim_length", 0.0)  # the incline is a wall particle, not rim
     scene = Scene(**{"friction": friction, "wall_friction": friction, "integrator": integrator,
                      "wall_particle_diameter": WALL_D, "friction_model": model, **scene_extra})
     # Start resting on the surface with the static overlap. With a rim, the wall particle is
