@@ -43,6 +43,8 @@ KILL_WAIT = 3.0  # seconds between SIGTERM and SIGKILL at the walltime (Slurm's 
 # realization at max_time = 6 s. Long (LONG): 250 grains that jam and are shaken loose until
 # max_time = 8 s, never emptying: 7-8 s per realization on a quiet core, longer than any job's
 # window here, so a job with such a task is always interrupted, whatever the machine's load.
+# Both keep walls without a rim of their own (rim_length = 0): the default frictionless rim
+# lets these hoppers empty instead of jamming.
 GRID = """\
 [campaign]
 name = "chain"
@@ -54,6 +56,7 @@ checkpoint_interval = 600.0
 n_grains = {n_grains}
 hopper_width = 0.05
 max_time = {max_time}
+rim_length = 0.0
 {scene}
 [grid]
 outlet_width = {outlets}
