@@ -267,7 +267,10 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
     ax.set_title(f"Jam probability (bars: exact {_level(points)}); dotted: one jam per "
                  "hopper-full",
                  fontsize=10)
-    _legend(ax, fontsize=7)
+    # Below the axes: inside, "best" still lands on the upper bounds of wide outlets.
+    _legend(ax, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+            frameon=False)
+    fig.subplots_adjust(bottom=0.3)
     ax.grid(alpha=0.3, which="both")
     return fig
 
