@@ -365,12 +365,12 @@ def jam_rate(rate: xr.Dataset, max_panels: int = 12) -> Figure:
 
 
 def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
-    """Mass flux against D with bootstrap bars and the Beverloo fit per curve, and residuals."""
+    """Mass flux against D with Student t bars and the Beverloo fit per curve, and residuals."""
     if not PointLayout(flux).along_width:
         return by_category(flux, "mass_flux", "mass_flux_low", "mass_flux_high",
                            "mass flux V (g s⁻¹)",
                            f"Steady mass flux (bars: {_level(flux)} from realization "
-                           "bootstrap); the Beverloo law needs several outlet widths",
+                           "Student t); the Beverloo law needs several outlet widths",
                            scale=1e3, log=False)
     fitted = bool(np.isfinite(fit["C"].values).any())
     if fitted:
@@ -386,7 +386,7 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
         label = _curve_label(flux, members)
         D = flux["outlet_width"].values[members]
         V = flux["mass_flux"].values[members]
-        # The bootstrap interval at the report's confidence, as computed in analysis.flux.
+        # The Student t interval at the report's confidence, as computed in analysis.flux.
         bars = np.nan_to_num(np.vstack([V - flux["mass_flux_low"].values[members],
                                         flux["mass_flux_high"].values[members] - V]))
         if np.isfinite(V).any():
@@ -406,7 +406,7 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
     if res is None:
         ax.set_xlabel("outlet width D (cm)")
         ax.set_ylabel("mass flux V (g s⁻¹)")
-        ax.set_title(f"Steady mass flux (bars: {_level(flux)} from realization bootstrap);\n"
+        ax.set_title(f"Steady mass flux (bars: {_level(flux)} over realizations, Student t);\n"
                      "no Beverloo fit: it needs at least three outlet widths per curve",
                      fontsize=10)
         _legend(ax, fontsize=7)
@@ -415,7 +415,7 @@ def flux_beverloo(flux: xr.Dataset, fit: xr.Dataset) -> Figure:
     res.axhline(0, color="grey", linewidth=0.8)
     ax.set_ylabel("mass flux V (g s⁻¹)")
     ax.set_title(r"Mass flux and 2D Beverloo fit $V = C\,\rho_b\sqrt{g}\,(D - k\,d)^{3/2}$" "\n"
-                 f"(bars: {_level(flux)} from realization bootstrap; $\\rho_b$, d measured)", fontsize=10)
+                 f"(bars: {_level(flux)} over realizations, Student t; $\\rho_b$, d measured)", fontsize=10)
     _legend(ax, fontsize=7)
     ax.grid(alpha=0.3)
     res.set_xlabel("outlet width D (cm)")

@@ -7,9 +7,11 @@ first and last 10 % of the discharge (the start-up transient and the emptying of
 layers) are therefore excluded, and so are shakes. It is NaN for a task with fewer than 20
 exits; such tasks are left out here.
 
-**Per point** the flux is the mean over finished realizations; its standard error and
-interval come from a bootstrap over realizations (resampling whole tasks, since the
-realization is the independent unit), percentile interval.
+**Per point** the flux is the mean over finished realizations (the realization is the
+independent unit); its standard error is s/√r and its interval Student's t with r − 1 degrees
+of freedom. A percentile bootstrap was used before: at the ~10 realizations an adaptive point
+stops at it covered the truth in 91–92 % of synthetic campaigns for a nominal 95 %, as it is
+too narrow by about √((r−1)/r)·z/t (docs/adaptive.md); the t interval restores 95 %.
 
 **Beverloo law** (2D): V = C ρ_b √g (D − k d)^{3/2}, fitted per curve (one wall angle and one
 value of every other grid axis) by least squares over the realizations
@@ -24,7 +26,6 @@ References
 ----------
 W. A. Beverloo, H. A. Leniger, J. van de Velde, Chem. Eng. Sci. 15, 260 (1961).
 L. Kondic, Granular Matter 16, 235 (2014), Fig. 10 (flux against D, k(θ)).
-B. Efron & R. Tibshirani, An Introduction to the Bootstrap (Chapman & Hall 1993), ch. 6, 13.
 """
 
 from __future__ import annotations
@@ -41,20 +42,18 @@ MIN_POINTS = 3
 """A Beverloo fit (two parameters) needs at least this many outlet widths."""
 
 
-def per_point(ds: xr.Dataset, confidence: float = 0.95, n_resamples: int = 999,
-              seed: int = 0) -> xr.Dataset:
-    """Mean mass flux per grid point with a realization-level bootstrap.
+def per_point(ds: xr.Dataset, confidence: float = 0.95) -> xr.Dataset:
+    """Mean mass flux per grid point with its Student t interval over realizations.
 
     Returns
     -------
     xarray.Dataset
         On ``point``: ``mass_flux`` (kg s⁻¹), ``mass_flux_se``, ``mass_flux_low``,
-        ``mass_flux_high`` (percentile bootstrap), ``n_flux`` (realizations with a flux),
+        ``mass_flux_high`` (Student t), ``n_flux`` (realizations with a flux),
         ``bulk_density`` (kg m⁻²) and ``mean_diameter`` (m), the point means of the
         measured packings.
     """
     pts = data.points(ds)
-    rng = np.random.default_rng(seed)
     n = pts.sizes["point"]
     out = {k: np.full(n, np.nan) for k in ("mass_flux", "mass_flux_se", "mass_flux_low",
                                             "mass_flux_high", "bulk_density", "mean_diameter")}
@@ -71,35 +70,33 @@ def per_point(ds: xr.Dataset, confidence: float = 0.95, n_resamples: int = 999,
         out["bulk_density"][i] = finite_mean(ds["bulk_density"].values[tasks][good])
         out["mean_diameter"][i] = finite_mean(ds["mean_diameter"].values[tasks][good])
         if flux.size >= 2:
-            se, low, high = mean_interval(flux, confidence, n_resamples, rng)
+            se, low, high = mean_interval(flux, confidence)
             out["mass_flux_se"][i], out["mass_flux_low"][i], out["mass_flux_high"][i] = \
                 se, low, high
     result = xr.Dataset(coords=pts.coords)
     meta = {"mass_flux": ("kg s-1", "mean steady mass flux"),
-            "mass_flux_se": ("kg s-1", "bootstrap standard error over realizations"),
-            "mass_flux_low": ("kg s-1", "bootstrap percentile lower bound"),
-            "mass_flux_high": ("kg s-1", "bootstrap percentile upper bound"),
+            "mass_flux_se": ("kg s-1", "standard error over realizations, s/sqrt(r)"),
+            "mass_flux_low": ("kg s-1", "Student t lower bound"),
+            "mass_flux_high": ("kg s-1", "Student t upper bound"),
             "bulk_density": ("kg m-2", "measured areal bulk density"),
             "mean_diameter": ("m", "measured mean grain diameter")}
     for name, values in out.items():
         units, long_name = meta[name]
         result[name] = ("point", values, {"units": units, "long_name": long_name})
     result["n_flux"] = ("point", counts, {"units": "1", "long_name": "realizations with a flux"})
-    result.attrs.update(confidence=confidence, n_resamples=n_resamples,
+    result.attrs.update(confidence=confidence, interval="Student t, r - 1 degrees of freedom",
                         rule="kernel mass_flux: exits between the 10% and 90% quantiles, "
                              "shaking time excluded")
     return result
 
 
-def mean_interval(values, confidence: float = 0.95, n_resamples: int = 999, rng=None
-                  ) -> tuple[float, float, float]:
-    """Bootstrap standard error and percentile interval of the mean of realizations' fluxes
-    (≥ 2 values, kg s⁻¹): (se, low, high). The interval :func:`per_point` reports."""
-    boot = stats.bootstrap((np.asarray(values, dtype=float),), np.mean,
-                           n_resamples=n_resamples, confidence_level=confidence,
-                           method="percentile", rng=rng)
-    low, high = boot.confidence_interval
-    return float(boot.standard_error), float(low), float(high)
+def mean_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Standard error s/√r and Student t interval (r − 1 degrees of freedom) of the mean of
+    realizations' fluxes (r ≥ 2 values, kg s⁻¹): (se, low, high). The interval
+    :func:`per_point` reports."""
+    values = np.asarray(values, dtype=float)
+    low, high = stats.ttest_1samp(values, 0.0).confidence_interval(confidence)
+    return float(stats.sem(values)), float(low), float(high)
 
 
 def finite_mean(values) -> float:

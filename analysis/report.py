@@ -67,7 +67,7 @@ JAMPROB_METHOD = (
     "Fieller-type interval.")
 FLUX_METHOD = (
     "Steady flux: the kernel's rule, mass leaving between the 10 % and 90 % exit quantiles over "
-    "that interval less shaking time. Point errors by bootstrap over realizations. Beverloo "
+    "that interval less shaking time. Point errors over realizations: s/√r, Student-t interval (r − 1 d.o.f.). Beverloo "
     "V = C ρ_b √g (D − k d)^{3/2} fitted per curve with each realization's measured ρ_b and d, "
     "constant relative scatter estimated from the residuals, Student-t intervals.")
 DEFAULT_TARGET = 0.05
@@ -94,7 +94,7 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float | None =
         Relative standard error the realization plan aims at (default: an adaptive
         campaign's own, attribute ``target_relative_error``, else 0.05).
     n_resamples : int
-        Bootstrap resamples (survival goodness of fit, flux errors).
+        Bootstrap resamples of the survival goodness of fit.
     seed : int
         Seed of the bootstrap resampling, so that a report is reproducible.
     max_field_maps : int
@@ -253,7 +253,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
 
     # --- flux -----------------------------------------------------------------------------
     with page.guard(report_dir, "mass flux"):
-        flux_points = flux.per_point(ds, confidence, n_resamples=max(n_resamples, 199), seed=seed)
+        flux_points = flux.per_point(ds, confidence)
         flux_fit = flux.fit(ds, flux_points, confidence)
         results["mass_flux"] = flux_points
         fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
@@ -263,7 +263,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         page.table(report_dir, "mass_flux", tables.flat(flux_points, [
             "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
             "bulk_density", "mean_diameter"]),
-            "Mass flux per point (kg s⁻¹; realization bootstrap), measured ρ_b (kg m⁻²) and d (m)")
+            "Mass flux per point (kg s⁻¹; s.e. and Student t interval over realizations), measured ρ_b (kg m⁻²) and d (m)")
         page.table(report_dir, "beverloo", _curve_frame(flux_fit, [
             "n_widths", "n_observations", "C", "C_low", "C_high", "k", "k_low", "k_high",
             "cov_Ck", "lack_of_fit_pvalue", "relative_scatter", "exponent", "exponent_se",
@@ -898,10 +898,10 @@ def add_report_options(parser: argparse.ArgumentParser) -> None:
                         help="target relative standard error for the realization plan "
                              "(default: an adaptive campaign's own, else 0.05)")
     parser.add_argument("--resamples", type=_count(1), default=499,
-                        help="bootstrap resamples for the survival goodness of fit and the "
-                             "flux errors (default 499)")
+                        help="bootstrap resamples for the survival goodness of fit "
+                             "(default 499)")
     parser.add_argument("--seed", type=_count(0), default=0,
-                        help="seed of the bootstrap resampling (default 0)")
+                        help="seed of the goodness-of-fit bootstrap (default 0)")
     parser.add_argument("--field-maps", type=_count(0), default=4,
                         help="grid points whose fields are drawn at most, in pairs side by "
                              "side; every point's averaged fields go to fields.nc regardless "

@@ -13,7 +13,7 @@ its own (a target on that statistic only), each design stops each point by the c
 and at the stopping point the report's estimate and 95 % interval are computed from all the
 realizations run: the Garwood interval of the jam probability (:func:`analysis.glm
 .garwood_interval`) and of the mean survival time (:func:`analysis.survival
-.exponential_mean`), the percentile bootstrap of the mean flux (:func:`analysis.flux
+.exponential_mean`), the Student t interval of the mean flux (:func:`analysis.flux
 .mean_interval`) and a Student t interval on the mean empty time (the report gives its
 standard error only). Designs: ``naive`` (stop as soon as the error looks small:
 min_realizations = 2, min_jams = 1), ``default`` (campaign.adaptive's defaults), ``min30``
@@ -101,7 +101,7 @@ def run_adaptive(target: Target, draws: dict[int, list[Outcome]], ranks: int) ->
     return allocator
 
 
-def interval(statistic: str, sample: list[Outcome], rng) -> tuple[float, float, float]:
+def interval(statistic: str, sample: list[Outcome]) -> tuple[float, float, float]:
     """(estimate, low, high) of ``statistic`` from these realizations, as the report has them."""
     from scipy import stats
 
@@ -120,7 +120,7 @@ def interval(statistic: str, sample: list[Outcome], rng) -> tuple[float, float, 
     values = values[np.isfinite(values)]
     mean = float(values.mean())
     if statistic == "mass_flux":
-        _, low, high = mean_interval(values, 0.95, 999, rng)
+        _, low, high = mean_interval(values, 0.95)
         return mean, low, high
     half = stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
     return mean, mean - half, mean + half
@@ -146,7 +146,6 @@ def coverage(replicates: int, cap: int, ranks: int, seed: int,
     from analysis import synthetic
 
     truth = truths(seed + 10**6, truth_realizations)
-    rng = np.random.default_rng(seed)
     data = []  # per replicate: draws
     stopped: dict[tuple[str, str], list[dict[int, int]]] = {}
     for rep in range(replicates):
@@ -170,7 +169,7 @@ def coverage(replicates: int, cap: int, ranks: int, seed: int,
             for rep, draws in enumerate(data):
                 for p in draws:
                     n = runs[rep][p] if kind == "sequential" else int(round(mean_n[p]))
-                    est, low, high = interval(statistic, draws[p][:n], rng)
+                    est, low, high = interval(statistic, draws[p][:n])
                     true = truth[statistic][p]
                     errors.append(est / true - 1)
                     covered.append(low <= true <= high)

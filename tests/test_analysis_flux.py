@@ -50,15 +50,26 @@ def test_k_of_theta_and_exponent_recovered():
     assert fit["k"].values[0] > fit["k"].values[-1]      # truth: k falls with θ
 
 
-def test_per_point_bootstrap_error_matches_standard_error():
+def test_per_point_interval_is_student_t_on_the_realizations():
     ds = synthetic.make_campaign(outlet_widths=(0.04,), wall_angles=(60.0,),
-                                 n_realizations=30, seed=2)
-    points = flux.per_point(ds, n_resamples=2000, seed=0)
+                                 n_realizations=8, seed=2)
+    points = flux.per_point(ds, confidence=0.9)
     values = ds["mass_flux"].values
-    # Bootstrap s.e. of a mean = s·√((n−1)/n)/√n, within bootstrap noise.
-    expected = values.std(ddof=0) / math.sqrt(values.size)
-    assert float(points["mass_flux_se"][0]) == pytest.approx(expected, rel=0.1)
-    assert float(points["mass_flux_low"][0]) < values.mean() < float(points["mass_flux_high"][0])
+    se = values.std(ddof=1) / math.sqrt(values.size)
+    half = 1.894579 * se       # t_{0.95} with 7 degrees of freedom (tables)
+    assert float(points["mass_flux_se"][0]) == pytest.approx(se, rel=1e-12)
+    assert float(points["mass_flux_low"][0]) == pytest.approx(values.mean() - half, rel=1e-6)
+    assert float(points["mass_flux_high"][0]) == pytest.approx(values.mean() + half, rel=1e-6)
+
+
+def test_flux_interval_covers_the_truth_at_its_nominal_rate_with_few_realizations():
+    # The adaptive campaigns stop points at ~10 realizations; the percentile bootstrap covered
+    # 91-92 % there for a nominal 95 %. 2,000 normal samples of 10: coverage's s.e. is 0.5 %.
+    rng = np.random.default_rng(7)
+    samples = rng.normal(0.05, 0.0015, size=(2000, 10))
+    bounds = np.array([flux.mean_interval(s, 0.95)[1:] for s in samples])
+    coverage = np.mean((bounds[:, 0] <= 0.05) & (0.05 <= bounds[:, 1]))
+    assert 0.935 <= coverage <= 0.965
 
 
 def test_single_realization_and_too_few_widths():

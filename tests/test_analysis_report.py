@@ -350,7 +350,7 @@ def test_figures_state_the_confidence_their_bars_were_computed_at():
     fig = figures.flux_beverloo(points, flux.fit(ds, points, confidence=0.9))
     title = fig.axes[0].get_title()
     assert "90 %" in title and "95 %" not in title
-    # The bars are the bootstrap interval computed at that level.
+    # The bars are the Student t interval computed at that level.
     bars = fig.axes[0].containers[0][2][0].get_segments()
     low_high = np.array([[seg[0][1], seg[1][1]] for seg in bars]) / 1e3
     np.testing.assert_allclose(np.sort(low_high, axis=1),

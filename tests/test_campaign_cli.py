@@ -79,9 +79,16 @@ def unmeasured_density(tmp_path_factory):
     return output
 
 
+def _fits(output: Path) -> dict:
+    return json.loads((output / "report" / "fits.json").read_text(encoding="utf-8"))
+
+
+def _gof_pvalues(output: Path) -> list:
+    return [p["gof_pvalue"] for p in _fits(output)["survival"]]
+
+
 def _flux_bounds(output: Path) -> list:
-    fits = json.loads((output / "report" / "fits.json").read_text(encoding="utf-8"))
-    return fits["confidence"], [p["mass_flux_low"] for p in fits["mass_flux"]["points"]]
+    return [p["mass_flux_low"] for p in _fits(output)["mass_flux"]["points"]]
 
 
 def test_report_options_and_no_numpy_warnings(unmeasured_density):
@@ -92,11 +99,12 @@ def test_report_options_and_no_numpy_warnings(unmeasured_density):
     # The packing-fraction-less campaign printed "flux.py:71: RuntimeWarning: Mean of empty
     # slice" here; nothing but the command's own lines may reach the console.
     assert "Warning" not in first.stderr, first.stderr
-    confidence, seed_3 = _flux_bounds(unmeasured_density)
-    assert confidence == 0.9
+    assert _fits(unmeasured_density)["confidence"] == 0.9
+    gof_3, flux_3 = _gof_pvalues(unmeasured_density), _flux_bounds(unmeasured_density)
     again = campaign(*common, "--seed", "4")
     assert again.returncode == 0, again.stderr
-    assert _flux_bounds(unmeasured_density)[1] != seed_3   # the seed reaches the bootstrap
+    assert _gof_pvalues(unmeasured_density) != gof_3     # the seed reaches the bootstrap
+    assert _flux_bounds(unmeasured_density) == flux_3    # the flux's t interval has no seed
 
 
 @pytest.mark.parametrize("option, value, message", [
