@@ -106,18 +106,22 @@ def compare(ds, reference=("gear4", 50.0), confidence: float = 0.95) -> list[dic
     Returns
     -------
     list of dict
-        One row per point: ``integrator``, ``steps_per_collision``, ``realizations``,
+        One row per point: ``integrator``, ``steps_per_collision``, ``realizations`` (finished),
+        ``failed``,
         ``jams``, ``grains_discharged``, ``jam_probability`` (+ ``_low``/``_high``),
-        ``mean_survival`` (s, + ``_low``/``_high``), ``mass_flux`` (kg/s, + ``_low``/``_high``),
+        ``mean_survival`` (s, + ``_low``/``_high``), ``mean_survival_algebraic`` (s, + ``_se``),
+        ``weibull_shape`` (+ ``_low``/``_high``, profile likelihood), ``mass_flux`` (kg/s, + ``_low``/``_high``),
         ``empty_time`` (s, mean of the emptied realizations), and for each of
         ``jam_probability``, ``mean_survival``, ``mass_flux``, ``empty_time`` a
         ``*_ratio`` with ``*_ratio_low``/``_high`` and ``*_pvalue`` against the reference.
     """
     from analysis import data, flux, jamprob, survival
 
+    from campaign.schema import status_names
     from kernel.scene import Scene
 
     pts = data.points(ds)
+    failed = status_names(ds["status"].values) == "failed"
     # A key neither on an axis nor in [scene] has the Scene's default.
     defaults = {f.name: f.default for f in dataclasses.fields(Scene)} | data.scene_defaults(ds)
     jp = jamprob.per_point(ds, confidence)
@@ -133,6 +137,7 @@ def compare(ds, reference=("gear4", 50.0), confidence: float = 0.95) -> list[dic
             "steps_per_collision": float(scene.get("steps_per_collision",
                                                    defaults["steps_per_collision"])),
             "realizations": int(pts["n_finished"].values[i]),
+            "failed": int((failed & (ds["point"].values == point)).sum()),
             "jams": int(jp["n_jams"].values[i]),
             "grains_discharged": float(jp["grains_discharged"].values[i]),
             "jam_probability": float(jp["jam_probability"].values[i]),
@@ -142,6 +147,11 @@ def compare(ds, reference=("gear4", 50.0), confidence: float = 0.95) -> list[dic
             "mean_survival": float(sv["mean_survival"].values[i]),
             "mean_survival_low": float(sv["mean_survival_low"].values[i]),
             "mean_survival_high": float(sv["mean_survival_high"].values[i]),
+            "mean_survival_algebraic": float(sv["mean_survival_algebraic"].values[i]),
+            "mean_survival_algebraic_se": float(sv["mean_survival_algebraic_se"].values[i]),
+            "weibull_shape": float(sv["weibull_shape"].values[i]),
+            "weibull_shape_low": float(sv["weibull_shape_low"].values[i]),
+            "weibull_shape_high": float(sv["weibull_shape_high"].values[i]),
             "mass_flux": float(fx["mass_flux"].values[i]),
             "mass_flux_low": float(fx["mass_flux_low"].values[i]),
             "mass_flux_high": float(fx["mass_flux_high"].values[i]),
@@ -213,24 +223,29 @@ def markdown_table(rows: list[dict], full: bool = False) -> str:
                 f"{_interval(r['empty_time_ratio'], r['empty_time_ratio_low'], r['empty_time_ratio_high'], '{:.3f}')} |")
         return "\n".join(lines)
     head = ("| integrator | δ | realizations | jams | grains discharged | jams per 1,000 grains "
-            "| ratio | mean survival (s) | ratio | verdict |\n"
-            "|---|---|---|---|---|---|---|---|---|---|")
+            "| ratio | mean survival (s) | ratio | algebraic mean (s) | Weibull shape | verdict |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         p = 1e3 * np.array([r["jam_probability"], r["jam_probability_low"],
                             r["jam_probability_high"]])
+        done = f"{r['realizations']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
         lines.append(
-            f"| {r['integrator']} | {r['steps_per_collision']:g} | {r['realizations']} | "
+            f"| {r['integrator']} | {r['steps_per_collision']:g} | {done} | "
             f"{r['jams']} | {r['grains_discharged']:.0f} | {_interval(*p)} | "
             f"{_interval(r['jam_probability_ratio'], r['jam_probability_ratio_low'], r['jam_probability_ratio_high'], '{:.3f}')} | "
             f"{_interval(r['mean_survival'], r['mean_survival_low'], r['mean_survival_high'], '{:.3f}')} | "
             f"{_interval(r['mean_survival_ratio'], r['mean_survival_ratio_low'], r['mean_survival_ratio_high'], '{:.3f}')} | "
+            f"{r['mean_survival_algebraic']:.3f} ± {r['mean_survival_algebraic_se']:.3f} | "
+            f"{_interval(r['weibull_shape'], r['weibull_shape_low'], r['weibull_shape_high'], '{:.2f}')} | "
             f"{verdict(r)} |")
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], path) -> None:
-    """Jams per 1,000 grains and mean survival time against δ, one line per integrator."""
+def plot(rows: list[dict], path, reference=("gear4", 50.0)) -> None:
+    """Jams per 1,000 grains and mean survival time against δ, one line per integrator; the
+    grey band is the reference's value ± 10 %, and a point with failed realizations says how
+    many of its realizations finished."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,6 +265,19 @@ def plot(rows: list[dict], path) -> None:
             ax.errorbar(delta, y, yerr=[y - lo, hi - y], marker=marker, capsize=3,
                         label={"gear4": "Gear (4th order)", "verlet": "velocity Verlet"}[
                             integrator])
+            for r, x, value in zip(sel, delta, y):
+                if r["failed"]:
+                    done = r["realizations"]
+                    ax.annotate(f"{done} of {done + r['failed']}\nsettled", (x, value),
+                                xytext=(6, 0), textcoords="offset points", fontsize=7,
+                                va="center", ha="left")
+    ref = [r for r in rows if (r["integrator"], r["steps_per_collision"]) == tuple(reference)]
+    for ax, key, scale in ((axes[0], "jam_probability", 1e3), (axes[1], "mean_survival", 1)):
+        if ref:
+            value = scale * ref[0][key]
+            ax.axhspan(value * (1 - EQUIVALENCE_MARGIN), value * (1 + EQUIVALENCE_MARGIN),
+                       color="0.85", zorder=0,
+                       label=f"{reference[0]} δ = {reference[1]:g} ± 10 %")
     axes[0].set_ylabel("jams per 1,000 grains discharged")
     axes[1].set_ylabel("mean survival time (s)")
     for ax in axes:
@@ -291,7 +319,7 @@ def main(argv=None) -> int:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1, allow_nan=True)
     if args.plot:
-        plot(rows, args.plot)
+        plot(rows, args.plot, reference)
     return 0
 
 
