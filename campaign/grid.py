@@ -142,8 +142,8 @@ class Task:
 
     def identity(self) -> str:
         """Canonical JSON of what determines the result; stored in the task's files."""
-        return _canonical({"scene": self.scene_dict, "realization": self.realization,
-                           "seed": self.seed})
+        return _canonical({"scene": identity_scene(self.scene_dict),
+                           "realization": self.realization, "seed": self.seed})
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,8 @@ class Grid:
         point's parameters and the index only, so it is the same task whenever it is made."""
         p = self.points[point]
         seed = realization_seed(self.settings.seed, p.params_dict, realization)
-        identity = _canonical({"scene": p.scene_dict, "realization": realization, "seed": seed})
+        identity = _canonical({"scene": identity_scene(p.scene_dict), "realization": realization,
+                               "seed": seed})
         task_id = hashlib.sha256(identity.encode()).hexdigest()[:20]
         return Task(task_id, p.index, realization, seed, p.params, p.scene)
 
@@ -205,6 +206,17 @@ def realization_seed(root_seed: int, params: Mapping[str, Any], realization: int
     sequence = np.random.SeedSequence([int(root_seed), *params_hash_words(params),
                                        int(realization)])
     return int(sequence.generate_state(1, np.uint64)[0] & np.uint64(2**63 - 1))
+
+
+IDENTITY_EXCLUDED = ("preset",)
+"""Scene keys left out of a task's identity (and so of its id): a preset only sets other keys,
+which are in it. Task ids, and with them every finished task of a campaign begun before presets
+existed, then do not depend on whether a scene's numerics were named or spelt out."""
+
+
+def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
+    """The resolved scene as it enters a task's identity (without :data:`IDENTITY_EXCLUDED`)."""
+    return {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
 
 
 def _canonical(value: Any) -> str:

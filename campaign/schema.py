@@ -233,6 +233,7 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
     "friction_model": (None, "friction model (static or kinetic)"),
     "tangential_stiffness_ratio": ("1", "tangential to normal stiffness of the static "
                                         "friction model"),
+    "preset": (None, "named numerical setting (none or fast; kernel.scene.PRESETS)"),
     "integrator": (None, "time integrator (gear4 or verlet)"),
     "steps_per_collision": ("1", "time steps per collision time"),
     "check_time_step": ("1", "time step checked against the stability limits (1) or not (0)"),

@@ -71,6 +71,18 @@ SHAKE_PROFILES = ("smooth", "sine")
 STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
+PRESETS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "fast": {"integrator": "verlet", "steps_per_collision": 20.0},
+}
+"""Named numerical settings (:attr:`Scene.preset`): preset → the scene keys it sets.
+
+"fast" is velocity Verlet at δ = 20, 2.5 times fewer steps than the default Gear at δ = 50,
+validated on jam statistics (jams per grain, mean survival time) at a jamming outlet and on the
+flux and empty time of the default scene (docs/numerics.md, "Jam statistics against the time
+step"). Its cost in collision accuracy: a binary restitution error of 1.9 % (0.8 % at δ = 50),
+rebound spin 0.6 % (0.24 %), contact duration 8e-4 (4e-5 with Gear at δ = 50)."""
+
 
 class SceneError(ValueError):
     """A scene parameter is invalid. ``key`` names the parameter."""
@@ -153,6 +165,11 @@ class Scene:
     """k_t/k_n of the static friction model."""
 
     # --- numerics ---------------------------------------------------------------------------
+    preset: str = "none"
+    """A named numerical setting from :data:`PRESETS`: "fast" sets integrator = "verlet" and
+    steps_per_collision = 20 (docs/numerics.md, "Jam statistics against the time step");
+    "none" leaves them to the keys below. Giving one of the preset's keys another value than
+    the preset's is an error."""
     integrator: str = "gear4"
     """"gear4": Gear predictor–corrector storing derivatives up to the 4th (5 values);
     "verlet": velocity Verlet."""
@@ -202,6 +219,7 @@ class Scene:
     """Side of the square coarse-graining cells, m; 0 means 2 d_l."""
 
     def __post_init__(self) -> None:
+        _apply_preset(self)
         _validate(self)
 
     # --- construction ---------------------------------------------------------------------
@@ -220,6 +238,12 @@ class Scene:
                 raise SceneError(key, f"unknown parameter{did_you_mean(key, known)}; known: "
                                       f"{', '.join(known)}")
             kwargs[key] = _coerce(key, known[key].type, value)
+        # Here every given key is known, so a preset key given at its default value (which
+        # __post_init__ cannot tell from one not given) is refused too.
+        preset = PRESETS.get(kwargs.get("preset", "none"), {})
+        for key, value in preset.items():
+            if key in kwargs and kwargs[key] != value:
+                _preset_conflict(kwargs["preset"], key, kwargs[key], value)
         return cls(**kwargs)
 
     def replace(self, **changes: Any) -> "Scene":
@@ -402,6 +426,27 @@ def _coerce(key: str, annotation: Any, value: Any) -> Any:
             raise SceneError(key, f"must be a string, got {value!r}")
         return value
     return value
+
+
+def _preset_conflict(preset: str, key: str, given: Any, value: Any) -> None:
+    raise SceneError(key, f"{given!r} contradicts preset = {preset!r}, which sets {key} = "
+                          f"{value!r}; drop {key} or set preset = \"none\"")
+
+
+def _apply_preset(s: Scene) -> None:
+    """Give the preset's keys their values (the dataclass is frozen, hence object.__setattr__);
+    a key already set to another value than its default or the preset's is a conflict."""
+    if not isinstance(s.preset, str) or s.preset not in PRESETS:
+        raise SceneError("preset", f"must be one of {', '.join(map(repr, PRESETS))}, "
+                                   f"got {s.preset!r}")
+    defaults = {f.name: f.default for f in fields(s)}
+    for key, value in PRESETS[s.preset].items():
+        current = getattr(s, key)
+        if current == value:
+            continue
+        if current != defaults[key]:
+            _preset_conflict(s.preset, key, current, value)
+        object.__setattr__(s, key, value)
 
 
 def _require(ok: bool, key: str, message: str) -> None:
