@@ -6,11 +6,9 @@ import math
 
 from .scene import GRAVITY, Scene
 
-MEASURED_RATE = 2.37e7
+MEASURED_RATE = 2.2e7
 """Kernel speed on one core of the development machines (default scene, Gear, dense discharge),
-grain-steps/s (BENCHMARKS.md), used for cost estimates: the 2.2 × 10⁷ of issue 10's kernel times
-the 1.078 that issue 12's flat views measured against it (an interleaved A/B; the absolute rates
-on the loaded machine of that day were no quiet-machine figure)."""
+grain-steps/s (BENCHMARKS.md), used for cost estimates."""
 
 SETTLE_PER_FALL = 4.3
 SETTLE_OFFSET = -0.6

@@ -71,42 +71,37 @@ def new_work(grains, pairs, prm, ist):
     x = grains[0]
     pair_j = pairs[1]
     work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
-            np.empty(pairs[4].shape[0], np.uint32), np.empty(3 * pair_j.shape[0], np.uint32))
+            np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32))
     refresh_work(grains, pairs, prm, ist, work)
     return work
 
 
 @njit(cache=True, inline="always")
-def _touching_pairs(kin, touching, n_touching, xi_flat, force_flat, torque, normal_load, kn,
-                    kt, gamma_n, mu, dt, limit, worst, status, friction, history, damped, fields):
-    """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`).
-    ``touching`` holds (k, i, j) triples, ``xi_flat`` and ``force_flat`` are the springs and
-    forces as flat views ([2 n_entries], [2 n])."""
+def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_load, kn, kt,
+                    gamma_n, mu, dt, limit, worst, status, friction, history, damped, fields):
+    """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`)."""
     for q in range(n_touching):
-        k = touching[3 * q]
-        i = touching[3 * q + 1]
-        j = touching[3 * q + 2]
+        k = touching[q, 0]
+        i = touching[q, 1]
+        j = touching[q, 2]
         a = i * L.KIN_ROW
         b = j * L.KIN_ROW
         dx = kin[a + L.K_X] - kin[b + L.K_X]
         dy = kin[a + L.K_Y] - kin[b + L.K_Y]
         ri = kin[a + L.K_RADIUS]
         rj = kin[b + L.K_RADIUS]
-        if history:
-            sx, sy = xi_flat[2 * k], xi_flat[2 * k + 1]
-        else:
-            sx, sy = 0.0, 0.0
+        sx, sy = _spring(pair_xi, k, history)
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
             dx, dy, dx * dx + dy * dy, kin[a + L.K_VX] - kin[b + L.K_VX],
             kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
             1.0 / (kin[a + L.K_INV_MASS] + kin[b + L.K_INV_MASS]),
             kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
         if history:
-            xi_flat[2 * k], xi_flat[2 * k + 1] = sx, sy
-        force_flat[2 * i] += fx
-        force_flat[2 * i + 1] += fy
-        force_flat[2 * j] -= fx
-        force_flat[2 * j + 1] -= fy
+            pair_xi[k, 0], pair_xi[k, 1] = sx, sy
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
         torque[i] -= ri * ncf
         torque[j] -= rj * ncf
         if fields:
@@ -163,9 +158,6 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     if fields:
         normal_load[:n] = 0.0
 
-    # Flat views of the [n, 2] arrays: offsets by shifts, not multiplies by a runtime stride.
-    xi_flat = pair_xi.reshape(2 * pair_xi.shape[0])
-    force_flat = force.reshape(2 * force.shape[0])
     n_touching = 0
     for k in range(ist[L.S_N_PAIRS]):
         i = pair_i[k]
@@ -176,23 +168,23 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
         dy = kin[a + L.K_Y] - kin[b + L.K_Y]
         reach = kin[a + L.K_RADIUS] + kin[b + L.K_RADIUS]
         touches = dx * dx + dy * dy < reach * reach
-        touching[3 * n_touching] = k
-        touching[3 * n_touching + 1] = i
-        touching[3 * n_touching + 2] = j
+        touching[n_touching, 0] = k
+        touching[n_touching, 1] = i
+        touching[n_touching, 2] = j
         n_touching += touches
         if history:
             keep = 1.0 if touches else 0.0
-            xi_flat[2 * k] *= keep
-            xi_flat[2 * k + 1] *= keep
+            pair_xi[k, 0] *= keep
+            pair_xi[k, 1] *= keep
 
     if friction and history and damped and not fields:
         # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
         # flags as constants, which the compiler folds away: 3 % of a step.
-        worst, status = _touching_pairs(kin, touching, n_touching, xi_flat, force_flat, torque,
+        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
                                         normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
                                         status, True, True, True, False)
     else:
-        worst, status = _touching_pairs(kin, touching, n_touching, xi_flat, force_flat, torque,
+        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
                                         normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
                                         status, friction, history, damped, fields)
 
