@@ -14,7 +14,7 @@ and at the stopping point the report's estimate and 95 % interval are computed f
 realizations run: the Garwood interval of the jam probability (:func:`analysis.glm
 .garwood_interval`) and of the mean survival time (:func:`analysis.survival
 .exponential_mean`), the Student t interval of the mean flux (:func:`analysis.flux
-.mean_interval`) and a Student t interval on the mean empty time (the report gives its
+.mean_interval`), the same on the mean empty time (the report gives its
 standard error only). Designs: ``naive`` (stop as soon as the error looks small:
 min_realizations = 2, min_jams = 1), ``default`` (campaign.adaptive's defaults), ``min30``
 (min_realizations = 30) and, for each, a ``fixed`` design with as many realizations per point
@@ -103,8 +103,6 @@ def run_adaptive(target: Target, draws: dict[int, list[Outcome]], ranks: int) ->
 
 def interval(statistic: str, sample: list[Outcome]) -> tuple[float, float, float]:
     """(estimate, low, high) of ``statistic`` from these realizations, as the report has them."""
-    from scipy import stats
-
     from analysis.flux import mean_interval
     from analysis.glm import garwood_interval
     from analysis.survival import exponential_mean
@@ -116,14 +114,11 @@ def interval(statistic: str, sample: list[Outcome]) -> tuple[float, float, float
     if statistic == "jam_probability":
         return tuple(float(v) for v in garwood_interval(
             n_jams, sum(o.grains_discharged for o in sample)))
+    # The flux and the empty time: a mean over realizations, with the same t interval.
     values = np.array([getattr(o, statistic) for o in sample], dtype=float)
     values = values[np.isfinite(values)]
-    mean = float(values.mean())
-    if statistic == "mass_flux":
-        _, low, high = mean_interval(values, 0.95)
-        return mean, low, high
-    half = stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
-    return mean, mean - half, mean + half
+    _, low, high = mean_interval(values, 0.95)
+    return float(values.mean()), low, high
 
 
 def truths(seed: int, n_realizations: int = 4000) -> dict[str, dict[int, float]]:
