@@ -197,6 +197,13 @@ def parse_target(table: Mapping[str, Any], origin: Mapping[str, str] | None = No
         raise TargetError("[target]: give budget_core_hours, max_realizations or both, so that "
                           "every point stops even where the target cannot be reached",
                           "target.budget_core_hours")
+    if (target.jam_probability_bound is not None
+            and not any(s in precision.JAM_STATISTICS for s in target.statistics)):
+        raise fail("jam_probability_bound", "applies only to a target on mean_survival or "
+                                            "jam_probability, which statistics does not list")
+    if "bound_confidence" in values and target.jam_probability_bound is None:
+        raise fail("bound_confidence", "is the confidence of jam_probability_bound, which is "
+                                       "not given")
     if target.max_realizations is not None and target.max_realizations < target.min_realizations:
         raise fail("max_realizations", f"must be >= min_realizations "
                                        f"({target.min_realizations}), got "

@@ -355,6 +355,7 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
             ) -> tuple[History, list[Task], list[str]]:
     """Create/clean the output directory, rebuild the history from a previous run and the
     task files, and return the history and the queue (longest expected first)."""
+    from campaign.adaptive import TARGET_FILE, handed_out, write_target
     from campaign.provenance import session_info
 
     # Costed first: a failing estimate stops the run before --fresh has deleted anything.
@@ -365,7 +366,7 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
             shutil.rmtree(store.root / name, ignore_errors=True)
         for path in (store.history_path, store.history_path.with_suffix(".log"),
                      store.dataset_path, store.status_path, store.progress_path,
-                     store.root / "target.json"):
+                     store.root / TARGET_FILE):
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
     store.create()
@@ -378,10 +379,10 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
 
     rows, info = History.load_rows(store.history_path)
     with_file, with_checkpoint = store.existing()
+    # Also when the grid is fixed: a target given only on an earlier run's command line must
+    # not make this run's gather, status and report adaptive.
+    write_target(store, options.target_overrides)
     if grid.adaptive:
-        from campaign.adaptive import handed_out, write_target
-
-        write_target(store, options.target_overrides)
         tasks = grid.tasks(handed_out(grid, rows, with_file | with_checkpoint))
     else:
         tasks = grid.tasks()

@@ -63,7 +63,14 @@ def test_target_needs_statistics_a_stop_and_a_consistent_cap():
              ({"statistics": "mass_flux", "relative_error": 0.1, "max_realizations": 5},
               "target.max_realizations", ">= min_realizations (10)"),
              ({"statistics": "mass_flux", "relative_error": 0, "max_realizations": 50},
-              "target.relative_error", "in (0, 1)")]
+              "target.relative_error", "in (0, 1)"),
+             # A bound that no listed statistic reads would be silently ignored.
+             ({"statistics": "mass_flux", "relative_error": 0.1, "max_realizations": 50,
+               "jam_probability_bound": 1e-3}, "target.jam_probability_bound",
+              "applies only to a target on mean_survival or jam_probability"),
+             ({"statistics": "mean_survival", "relative_error": 0.1, "max_realizations": 50,
+               "bound_confidence": 0.9}, "target.bound_confidence",
+              "jam_probability_bound, which is not given")]
     for table, key, message in cases:
         with pytest.raises(adaptive.TargetError) as info:
             parse_target(table)
@@ -286,3 +293,33 @@ def test_added_tasks_survive_a_kill_through_the_history_log(tmp_path):
     # A task file whose row was lost is found too.
     assert adaptive.handed_out(grid, {}, {grid.task(0, 10).task_id,
                                           grid.task(0, 11).task_id})[0] == 12
+
+
+def test_a_command_line_target_does_not_outlive_its_run(tmp_path):
+    """A grid made adaptive only by options, then given its own realizations and rerun
+    without them, is a fixed campaign: the stored target must not reach its gather, status
+    and report (it made them fail: [target] with realizations is refused)."""
+    from campaign.grid import load_grid
+    from campaign.run import RunOptions, prepare
+    from campaign.store import Store
+
+    class OneRank:
+        size = 1
+
+        @staticmethod
+        def library_version():
+            return "none"
+
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID.split("[target]")[0])
+    store = Store(tmp_path / "out")
+    overrides = TargetOverrides({"statistics": ["mass_flux"], "relative_error": 0.1,
+                                 "max_realizations": 20})
+    adaptive_grid = load_grid(path, overrides)
+    assert adaptive_grid.adaptive
+    prepare(adaptive_grid, store, RunOptions(path, target_overrides=overrides), OneRank())
+    assert adaptive.load_campaign_grid(store).adaptive
+    path.write_text(GRID.split("[target]")[0].replace("seed = 5", "seed = 5\nrealizations = 2"))
+    prepare(load_grid(path), store, RunOptions(path), OneRank())
+    assert not (store.root / adaptive.TARGET_FILE).exists()
+    assert not adaptive.load_campaign_grid(store).adaptive
