@@ -67,7 +67,7 @@ def realizations_needed(n_realizations, relative_error, target: float):
     n = np.asarray(n_realizations, dtype=float)
     with np.errstate(invalid="ignore"):
         needed = np.ceil(n * (np.asarray(relative_error, dtype=float) / target) ** 2)
-        return np.where(np.isnan(needed), np.nan, np.maximum(needed, n))
+        return np.maximum(needed, n)  # NaN stays NaN
 
 
 def jam_probability_upper_bound(n_jams, grains_discharged, confidence: float = 0.95):

@@ -142,8 +142,7 @@ class Task:
 
     def identity(self) -> str:
         """Canonical JSON of what determines the result; stored in the task's files."""
-        return _canonical({"scene": identity_scene(self.scene_dict),
-                           "realization": self.realization, "seed": self.seed})
+        return task_identity(self.scene_dict, self.realization, self.seed)
 
 
 @dataclass(frozen=True)
@@ -172,8 +171,7 @@ class Grid:
         point's parameters and the index only, so it is the same task whenever it is made."""
         p = self.points[point]
         seed = realization_seed(self.settings.seed, p.params_dict, realization)
-        identity = _canonical({"scene": identity_scene(p.scene_dict), "realization": realization,
-                               "seed": seed})
+        identity = task_identity(p.scene_dict, realization, seed)
         task_id = hashlib.sha256(identity.encode()).hexdigest()[:20]
         return Task(task_id, p.index, realization, seed, p.params, p.scene)
 
@@ -217,6 +215,13 @@ existed, then do not depend on whether a scene's numerics were named or spelt ou
 def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
     """The resolved scene as it enters a task's identity (without :data:`IDENTITY_EXCLUDED`)."""
     return {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
+
+
+def task_identity(scene: Mapping[str, Any], realization: int, seed: int) -> str:
+    """Canonical JSON of what determines a task's result (its id is a hash of it): the resolved
+    scene without :data:`IDENTITY_EXCLUDED`, the realization index and the seed."""
+    return _canonical({"scene": identity_scene(scene), "realization": realization,
+                       "seed": seed})
 
 
 def _canonical(value: Any) -> str:
@@ -349,12 +354,11 @@ def parse_grid(text: str, path: str | Path = "grid.toml",
             if line is None and name not in origin:
                 line = locate.find("target")
             raise GridError(str(exc), key=exc.key, line=line, path=where) from None
-        for key in ("realizations",):
-            if key in table:
-                raise error("[campaign] realizations: not allowed with [target]: an adaptive "
-                            "campaign chooses the realizations per point; set [target] "
-                            "min_realizations (what every point runs first) and "
-                            "max_realizations (the cap)", "campaign", key)
+        if "realizations" in table:
+            raise error("[campaign] realizations: not allowed with [target]: an adaptive "
+                        "campaign chooses the realizations per point; set [target] "
+                        "min_realizations (what every point runs first) and "
+                        "max_realizations (the cap)", "campaign", "realizations")
         table = dict(table, realizations=target.min_realizations)
     settings = _campaign_settings(table, path, error)
 

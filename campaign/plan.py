@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from campaign.grid import Grid, GridError, load_grid
+from campaign.grid import Grid, GridError
 from campaign.history import DONE, FAILED, PENDING, RUNNING, History
 from campaign.store import Store
 
@@ -93,7 +93,7 @@ def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
     print(f"at most {bounds[which] / 3600:.3g} core-hours (set by {which})")
     store = Store(output if output is not None else grid.settings.output)
     if store.history_path.exists():
-        tasks, allocator = state_from_store(grid, store, costs)
+        _, allocator = state_from_store(grid, store, costs)
         _print_adaptive_progress(grid, allocator, store.root)
 
 
