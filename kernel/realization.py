@@ -437,10 +437,11 @@ class Realization:
         scene = Scene.from_dict(saved)
         cache = attrs["cache_dir"] or False
         run = cls(scene, int(attrs["seed"]), packing_cache=cache)
-        if st["prm"].shape[0] == L.P_FALL_SPEED:
-            # Written before the monitor counted only falling grains (the slot is the last):
-            # continue under today's rule rather than read past the end of the vector.
-            st["prm"] = np.append(st["prm"], scene.monitor_fall_speed)
+        if st["prm"].shape[0] in (L.P_FALL_SPEED, L.N_PRM - 1):
+            # Written before the monitor counted only falling grains (without the rim's slots,
+            # or with them, after its own): continue under today's rule rather than read the
+            # vector off by one.
+            st["prm"] = np.insert(st["prm"], L.P_FALL_SPEED, scene.monitor_fall_speed)
         if st["prm"].shape[0] == L.P_RIM_X:
             # Written before the rim's slots (the last three): a rim of length 0.
             r_w = 0.5 * scene.wall_particle_diameter

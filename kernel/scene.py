@@ -240,13 +240,13 @@ class Scene:
             kwargs[key] = _coerce(key, known[key].type, value)
         # Here every given key is known, so a preset key given at its default value (which
         # __post_init__ cannot tell from one not given) is refused too.
-        preset = PRESETS.get(kwargs.get("preset", "none"), {})
-        for key, value in preset.items():
-            if key in kwargs and kwargs[key] != value:
-                _preset_conflict(kwargs["preset"], key, kwargs[key], value)
+        _refuse_preset_conflicts(kwargs.get("preset", "none"), kwargs)
         return cls(**kwargs)
 
     def replace(self, **changes: Any) -> "Scene":
+        # The preset's keys are set on self already, so a change of one is a conflict even
+        # when its new value is the default.
+        _refuse_preset_conflicts(changes.get("preset", self.preset), changes)
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -431,6 +431,13 @@ def _coerce(key: str, annotation: Any, value: Any) -> Any:
 def _preset_conflict(preset: str, key: str, given: Any, value: Any) -> None:
     raise SceneError(key, f"{given!r} contradicts preset = {preset!r}, which sets {key} = "
                           f"{value!r}; drop {key} or set preset = \"none\"")
+
+
+def _refuse_preset_conflicts(preset: Any, given: dict[str, Any]) -> None:
+    """A preset key among the explicitly ``given`` ones with another value than the preset's."""
+    for key, value in PRESETS.get(preset, {}).items() if isinstance(preset, str) else ():
+        if key in given and given[key] != value:
+            _preset_conflict(preset, key, given[key], value)
 
 
 def _apply_preset(s: Scene) -> None:

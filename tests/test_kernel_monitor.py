@@ -176,6 +176,12 @@ def test_a_checkpoint_from_before_the_fall_speed_loads_with_it(tmp_path):
     assert run.state["prm"].shape == (L.N_PRM,)
     assert run.state["prm"][L.P_FALL_SPEED] == scene.monitor_fall_speed
     np.testing.assert_array_equal(run.state["prm"][:L.P_FALL_SPEED], prm[:L.P_FALL_SPEED])
+    # The rim's slots came first on one branch: 36 values, the rim's after P_FALL_SPEED - 1.
+    with h5py.File(path, "r+") as f:
+        del f["prm"]
+        f["prm"] = np.delete(prm, L.P_FALL_SPEED)
+    run = Realization.load_checkpoint(path)
+    np.testing.assert_array_equal(run.state["prm"], prm)
     with h5py.File(path, "r+") as f:
         del f["prm"]
         f["prm"] = prm[:L.P_FALL_SPEED - 1]

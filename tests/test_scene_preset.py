@@ -154,3 +154,14 @@ def test_task_identity_leaves_the_preset_out():
     plain = parse_grid(grid_text(), "g.toml").tasks()[0]
     before = {k: v for k, v in plain.scene_dict.items() if k != "preset"}
     assert json.loads(plain.identity())["scene"] == before == identity_scene(plain.scene_dict)
+
+
+def test_replace_refuses_a_change_of_a_preset_key():
+    fast = Scene(preset="fast")
+    with pytest.raises(SceneError) as info:
+        fast.replace(steps_per_collision=50.0)      # the default value, still a conflict
+    assert info.value.key == "steps_per_collision" and "contradicts preset = 'fast'" in str(
+        info.value)
+    assert fast.replace(outlet_width=0.03).steps_per_collision == 20.0
+    plain = fast.replace(preset="none", integrator="gear4", steps_per_collision=50.0)
+    assert (plain.integrator, plain.steps_per_collision) == ("gear4", 50.0)
