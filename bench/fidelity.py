@@ -162,14 +162,17 @@ def kernel_copy(name: str, work: Path) -> Path:
 def measure_one(overrides: dict, seed: int, t_start: float, t_end: float, cache: str,
                 packing_file: str | None) -> dict:
     """Run one partial discharge in this process (whatever kernel is first on the path)."""
-    from kernel import Realization, Scene
+    from kernel import KernelError, Realization, Scene
     from kernel.measurements import blocked_intervals
 
     scene = Scene.from_dict({**overrides, "max_time": t_end})
     run = Realization(scene, seed, packing_cache=cache)
     if packing_file:
         run.packing_file = lambda: Path(packing_file)  # the baseline's packing, same seed
-    res = run.run(chunk=1.0)
+    try:
+        res = run.run(chunk=1.0)
+    except KernelError as exc:  # e.g. a new wall whose packing will not settle: one row lost
+        return failed_row(str(exc))
     mass = scene.grain_mass(res.grain_diameter)
     blocked = blocked_intervals(res.jam_time, res.shakes, res.shake_start, scene.shake_period,
                                 res.end_time)
@@ -180,6 +183,13 @@ def measure_one(overrides: dict, seed: int, t_start: float, t_end: float, cache:
             "exits": int(left.sum()), "jams": int(res.n_jams), "stopped_time": float(lost),
             "packing_fraction": float(res.packing_fraction), "status": res.status,
             "wall_time": float(res.wall_time + res.settle_wall_time)}
+
+
+def failed_row(message: str) -> dict:
+    """The row of a run that did not finish: no flux, the reason kept."""
+    return {"flux": math.nan, "exits": 0, "jams": 0, "stopped_time": 0.0,
+            "packing_fraction": math.nan, "status": "failed", "error": message,
+            "wall_time": 0.0}
 
 
 def baseline_packing(overrides: dict, seed: int, cache: str) -> str:
@@ -196,6 +206,8 @@ def baseline_packing(overrides: dict, seed: int, cache: str) -> str:
 
 def run(names, widths, angle, n_grains, seeds, t_start, t_end, work: Path, extra: dict,
         log=print) -> list[dict]:
+    from kernel import KernelError
+
     cache = str(work / "packings")
     rows = []
     for name in names:
@@ -208,7 +220,13 @@ def run(names, widths, angle, n_grains, seeds, t_start, t_end, work: Path, extra
         for width in widths:
             base = {**extra, "n_grains": n_grains, "wall_angle": angle, "outlet_width": width}
             for seed in seeds:
-                packing = baseline_packing(base, seed, cache) if cand.same_packing else None
+                try:
+                    packing = baseline_packing(base, seed, cache) if cand.same_packing else None
+                except KernelError as exc:
+                    packing = None
+                    result = failed_row(f"the baseline's packing: {exc}")
+                    rows.append(_row(name, width, angle, n_grains, seed, result, log))
+                    continue
                 spec = {"overrides": {**base, **cand.overrides}, "seed": seed,
                         "t_start": t_start, "t_end": t_end, "cache": cache,
                         "packing_file": packing}
@@ -221,13 +239,19 @@ def run(names, widths, angle, n_grains, seeds, t_start, t_end, work: Path, extra
                     result = json.loads(out.stdout.strip().splitlines()[-1])
                 else:
                     result = measure_one(**spec)
-                row = {"candidate": name, "outlet_width": width, "wall_angle": angle,
-                       "n_grains": n_grains, "seed": seed, **result}
-                rows.append(row)
-                log(f"{name:26s} D = {width * 100:.1f} cm seed {seed}: "
-                    f"flux {result['flux']:.5f} kg/s ({result['exits']} exits, "
-                    f"{result['jams']} jams, {result['wall_time']:.0f} s)")
+                rows.append(_row(name, width, angle, n_grains, seed, result, log))
     return rows
+
+
+def _row(name, width, angle, n_grains, seed, result, log) -> dict:
+    if result["status"] == "failed":
+        log(f"{name:26s} D = {width * 100:.1f} cm seed {seed}: FAILED, {result['error']}")
+    else:
+        log(f"{name:26s} D = {width * 100:.1f} cm seed {seed}: "
+            f"flux {result['flux']:.5f} kg/s ({result['exits']} exits, "
+            f"{result['jams']} jams, {result['wall_time']:.0f} s)")
+    return {"candidate": name, "outlet_width": width, "wall_angle": angle,
+            "n_grains": n_grains, "seed": seed, **result}
 
 
 def summary(rows: list[dict]) -> list[dict]:
@@ -236,6 +260,7 @@ def summary(rows: list[dict]) -> list[dict]:
     out = []
     widths = sorted({r["outlet_width"] for r in rows})
     names = list(dict.fromkeys(r["candidate"] for r in rows))
+    rows = [r for r in rows if math.isfinite(r["flux"])]  # failed runs have no flux
     base = {w: np.mean([r["flux"] for r in rows if r["candidate"] == "base"
                         and r["outlet_width"] == w] or [math.nan]) for w in widths}
     for name in names:

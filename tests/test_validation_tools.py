@@ -5,9 +5,10 @@ import math
 
 import pytest
 
+import bench.fidelity as fidelity
 from bench.fidelity import CANDIDATES, kernel_copy, summary
 from bench.restitution import effective_restitution
-from kernel import Scene
+from kernel import KernelError, Scene
 
 
 def test_effective_restitution_of_the_default_scene_matches_the_documented_table():
@@ -94,3 +95,34 @@ def test_paper_comparison_runs_and_refuses_bad_rows(tmp_path, capsys):
     # 60 grains empty a 8 cm hopper in a fraction of the published 14.5 s
     assert 0.0 < row["empty_time_mean"] < 3.0 and row["difference"] < -0.5
     assert (tmp_path / "t4.png").stat().st_size > 10_000
+
+
+def test_a_candidate_that_fails_is_a_row_not_the_end_of_the_study(monkeypatch, tmp_path):
+    """A new wall whose packing will not settle once took the whole screen down with it."""
+    def fake_measure(overrides, seed, t_start, t_end, cache, packing_file):
+        if overrides.get("wall_particle_spacing") == 0.5 and seed == 2:
+            return fidelity.failed_row("settling stopped: the packing jitters")
+        return {"flux": 0.05 * (1.0 + 0.1 * seed), "exits": 100, "jams": 0,
+                "stopped_time": 0.0, "packing_fraction": 0.82, "status": "time_limit",
+                "wall_time": 1.0}
+
+    def fake_packing(overrides, seed, cache):
+        if seed == 2 and overrides.get("outlet_width") == 0.027:
+            raise KernelError("settling", "the baseline's packing jitters")
+        return str(tmp_path / f"p{seed}.h5")
+
+    monkeypatch.setattr(fidelity, "measure_one", fake_measure)
+    monkeypatch.setattr(fidelity, "baseline_packing", fake_packing)
+    logged = []
+    rows = fidelity.run(["base", "small_walls"], [0.027, 0.045], 45.0, 500, [1, 2], 1.0, 2.0,
+                        tmp_path, {}, log=logged.append)
+    assert len(rows) == 8
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert {(r["candidate"], r["outlet_width"], r["seed"]) for r in failed} == {
+        ("base", 0.027, 2), ("small_walls", 0.027, 2), ("small_walls", 0.045, 2)}
+    assert sum("FAILED" in line for line in logged) == 3
+    table = {e["candidate"]: e for e in summary(rows)}
+    # the failed seeds drop out of the means instead of turning them into NaN
+    assert table["base"]["flux_2.7cm"] == pytest.approx(0.055)
+    assert table["base"]["flux_4.5cm"] == pytest.approx(0.0575)
+    assert table["small_walls"]["change_4.5cm"] == pytest.approx(0.055 / 0.0575 - 1.0)
