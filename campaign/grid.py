@@ -213,8 +213,16 @@ existed, then do not depend on whether a scene's numerics were named or spelt ou
 
 
 def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
-    """The resolved scene as it enters a task's identity (without :data:`IDENTITY_EXCLUDED`)."""
-    return {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
+    """The resolved scene as it enters a task's identity (without :data:`IDENTITY_EXCLUDED`).
+
+    ``rim_angle`` is left out where it builds nothing (no rim, or walls no steeper than it), so
+    that the tasks of campaigns begun before the rim could bend keep their ids where their
+    walls are the same."""
+    out = {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
+    if "rim_angle" in out and not (out.get("rim_length", 0.0) > 0.0
+                                   and out.get("wall_angle", 0.0) > out["rim_angle"]):
+        del out["rim_angle"]
+    return out
 
 
 def task_identity(scene: Mapping[str, Any], realization: int, seed: int) -> str:

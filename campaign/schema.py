@@ -227,6 +227,7 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
     "wall_restitution": ("1", "normal restitution between grains and walls"),
     "wall_friction": ("1", "friction coefficient between grains and walls"),
     "rim_length": ("m", "length of the outlet's edge (rim) from each rim particle's centre"),
+    "rim_angle": ("degree", "inclination of the rim; steeper walls bend to it at the outlet"),
     "rim_friction": ("1", "friction coefficient between grains and the rim's particles"),
     "rim_particle_spacing": ("1", "centre distance of the rim's particles in wall-particle "
                                   "diameters"),

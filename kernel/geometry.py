@@ -74,9 +74,28 @@ def rim_mask(wall_position: np.ndarray, scene: Scene) -> np.ndarray:
                     dtype=bool)
 
 
+def _direction(angle: float) -> np.ndarray:
+    """Unit vector up a wall inclined at ``angle`` degrees, on the right side."""
+    a = math.radians(angle)
+    return np.array([math.cos(a), math.sin(a)])
+
+
+def _bend(scene: Scene) -> np.ndarray:
+    """Where a bent rim ends, from the rim particle's centre (m): rim_length along rim_angle,
+    or less where the side wall comes first (a straight rim is cut at the incline's top
+    likewise)."""
+    u = _direction(scene.rim_angle)
+    run = 0.5 * (scene.hopper_width - scene.outlet_width)
+    return min(scene.rim_length, run / u[0]) * u
+
+
 def incline_top(scene: Scene) -> float:
+    """Height of the inclined walls' top (centre line), m: where they meet the side walls."""
     theta = math.radians(scene.wall_angle)
     half_run = 0.5 * (scene.hopper_width - scene.outlet_width)
+    if scene.rim_bends:
+        rim_x, rim_y = _bend(scene)
+        return rim_y + (half_run - rim_x) * math.tan(theta)
     return half_run * math.tan(theta)
 
 
@@ -91,17 +110,25 @@ def build_hopper(scene: Scene, fill_top: float) -> Hopper:
 
     rim = np.array([half_outlet + r_w, 0.0])
     top = np.array([x_side, y_incline])
-    incline_length = float(np.hypot(*(top - rim)))
-    rim_end = min(scene.rim_length, incline_length)
-    if rim_end > 0.0 and scene.rim_particle_spacing != scene.wall_particle_spacing:
-        # The rim, the outlet's edge, is its own row: its own spacing, then the wall's.
-        junction = rim + (top - rim) * (rim_end / incline_length)
+    if scene.rim_bends:
+        # The outlet's edge chamfered: the rim row at rim_angle, then the wall at θ.
+        junction = rim + _bend(scene)
         rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
         right_incline = _row(rim, junction, rim_spacing)
-        if rim_end < incline_length:
+        if junction[0] < top[0] - 1e-12:
             right_incline = np.vstack([right_incline, _row(junction, top, spacing)[1:]])
     else:
-        right_incline = _row(rim, top, spacing)
+        incline_length = float(np.hypot(*(top - rim)))
+        rim_end = min(scene.rim_length, incline_length)
+        if rim_end > 0.0 and scene.rim_particle_spacing != scene.wall_particle_spacing:
+            # The rim, the outlet's edge, is its own row: its own spacing, then the wall's.
+            junction = rim + (top - rim) * (rim_end / incline_length)
+            rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
+            right_incline = _row(rim, junction, rim_spacing)
+            if rim_end < incline_length:
+                right_incline = np.vstack([right_incline, _row(junction, top, spacing)[1:]])
+        else:
+            right_incline = _row(rim, top, spacing)
     right_side = _row((x_side, y_incline), (x_side, wall_top), spacing)[1:]
     right = np.vstack([right_incline, right_side])
     left = right * np.array([-1.0, 1.0])
@@ -154,8 +181,8 @@ def initial_grains(scene: Scene, rng: np.random.Generator) -> tuple[np.ndarray, 
 def hopper_outline(scene: Scene, height: float | None = None) -> list[np.ndarray]:
     """The wall surfaces the grains touch, as two polylines [k, 2] (m), for drawing.
 
-    Each runs from the top of a side wall down the inclined wall to the outlet rim (the inner
-    edge of the rim particle). ``height`` is the top of the side walls drawn (default: the
+    Each runs from the top of a side wall down the inclined wall (and its rim, where the rim
+    bends) to the outlet rim (the inner edge of the rim particle). ``height`` is the top of the side walls drawn (default: the
     incline top plus a quarter of the hopper width).
     """
     r_w = 0.5 * scene.wall_particle_diameter
@@ -165,10 +192,25 @@ def hopper_outline(scene: Scene, height: float | None = None) -> list[np.ndarray
     along = np.array([math.cos(theta), math.sin(theta)])
     inward = np.array([-math.sin(theta), math.cos(theta)])
     rim_centre = np.array([half_d + r_w, 0.0])
-    surface_start = rim_centre + r_w * inward
+    if scene.rim_bends:  # the surface from the outlet up to where the wall takes the angle θ
+        phi = math.radians(scene.rim_angle)
+        rim_inward = np.array([-math.sin(phi), math.cos(phi)])
+        junction = rim_centre + _bend(scene)
+        # the bend's surface point: where the two offset lines cross
+        a, b = rim_centre + r_w * rim_inward, junction + r_w * inward
+        u = _direction(scene.rim_angle)
+        if junction[0] < half_w + r_w - 1e-12:
+            s_cross = np.linalg.solve(np.column_stack([u, -along]), b - a)[0]
+            lower = [a + s_cross * u, a]
+            surface_start = b
+        else:  # the rim reaches the side wall: no wall at θ is left
+            lower, surface_start, along = [a], a, u
+    else:
+        surface_start = rim_centre + r_w * inward
+        lower = [surface_start]
     s_side = (half_w - surface_start[0]) / along[0]
     corner = surface_start + s_side * along
     top = height if height is not None else corner[1] + 0.25 * scene.hopper_width
-    right = np.array([[half_w, max(top, corner[1])], corner, surface_start, [half_d, 0.0]])
+    right = np.array([[half_w, max(top, corner[1])], corner, *lower, [half_d, 0.0]])
     left = right * np.array([-1.0, 1.0])
     return [right, left]

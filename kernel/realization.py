@@ -434,6 +434,9 @@ class Realization:
             # Written before the outlet had a rim of its own: its walls have none, and the run
             # continues as it began.
             saved["rim_length"] = 0.0
+        if "rim_angle" not in saved:
+            # Written before the rim could bend: its rim runs straight along the wall.
+            saved["rim_angle"] = 90.0
         scene = Scene.from_dict(saved)
         cache = attrs["cache_dir"] or False
         run = cls(scene, int(attrs["seed"]), packing_cache=cache)

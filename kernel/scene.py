@@ -158,6 +158,11 @@ class Scene:
     rim_particle_spacing: float = 0.5
     """Centre-to-centre distance of the rim's particles along the inclined wall, in wall-particle
     diameters (a smaller one makes the outlet's edge smoother than the wall)."""
+    rim_angle: float = 45.0
+    """Inclination of the rim to the horizontal, degrees, in (0, 90]. A wall steeper than this
+    bends to it over the rim's length (the outlet's edge is chamfered at ``rim_angle``; the
+    wall above the bend keeps θ); a wall no steeper runs straight to the outlet. 90: the rim
+    follows the wall at every θ, as before the calibration on Table 2 (docs/model.md)."""
     friction_model: str = "static"
     """"static": Cundall–Strack spring, k_t = tangential_stiffness_ratio · k_n;
     "kinetic": viscous friction only, k_t = 0 (no tangential history)."""
@@ -256,6 +261,12 @@ class Scene:
     def grain_mass(self, diameter: float) -> float:
         """Mass m = ρ h π d²/4 of a disk of the given diameter (m; a float or an array), kg."""
         return disk_mass(self.density, self.thickness, diameter)
+
+    @property
+    def rim_bends(self) -> bool:
+        """Whether the walls bend at the rim: a rim exists and the wall is steeper than
+        :attr:`rim_angle`."""
+        return self.rim_length > 0.0 and self.wall_angle > self.rim_angle
 
     @property
     def large_mass(self) -> float:
@@ -507,6 +518,8 @@ def _validate(s: Scene) -> None:
     _require(s.rim_friction >= 0.0, "rim_friction", f"must be >= 0, got {s.rim_friction!r}")
     _require(s.rim_length >= 0.0, "rim_length",
              f"must be >= 0 m (0: no rim of its own), got {s.rim_length!r}")
+    _require(0.0 < s.rim_angle <= 90.0, "rim_angle",
+             f"must be in (0, 90] degrees (90: the rim follows the wall), got {s.rim_angle!r}")
     _require(0.0 <= s.poisson_ratio < 1.0, "poisson_ratio",
              f"must be in [0, 1), got {s.poisson_ratio!r}")
     _require(s.tangential_stiffness_ratio > 0.0, "tangential_stiffness_ratio",

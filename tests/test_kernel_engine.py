@@ -330,6 +330,7 @@ def test_fields_are_accumulated_only_when_asked(jamming_run):
     ("steps_per_collision", 3.0, "steps_per_collision ≥"), ("integrator", "rk4", "'gear4'"),
     ("friction_model", "sticky", "'static'"), ("rim_friction", -0.5, ">= 0"),
     ("rim_length", -0.01, ">= 0"), ("rim_particle_spacing", 0.0, "> 0"),
+    ("rim_angle", 0.0, "(0, 90]"), ("rim_angle", 91.0, "(0, 90]"),
 ])
 def test_invalid_scene_is_refused_naming_the_key(key, value, allowed):
     with pytest.raises(SceneError) as info:
@@ -418,3 +419,86 @@ def test_rim_is_its_own_row_at_the_outlet_edge(angle):
     assert len(steps) >= 2 and steps.max() <= spacing + 1e-12 and steps.min() > 0.6 * spacing
     plain_hopper = build_hopper(plain, 0.1)
     assert rim_mask(plain_hopper.wall_position, plain).sum() == 0
+
+
+def test_a_wall_steeper_than_the_rim_angle_bends_to_it_over_the_rim():
+    """θ = 60°, rim_angle = 45°: the rim row runs from the rim particle at 45° for rim_length,
+    the wall goes on at 60° from the bend to the side wall; the grains' lattice, the outline
+    drawn and the rim rule all follow."""
+    from kernel.geometry import build_hopper, hopper_outline, incline_top, lattice_sites, rim_mask
+
+    scene = Scene(wall_angle=60.0, outlet_width=0.027, hopper_width=0.12, rim_length=0.024,
+                  rim_angle=45.0)
+    assert scene.rim_bends
+    hopper = build_hopper(scene, 0.1)
+    r_w = 0.5 * scene.wall_particle_diameter
+    rim_centre = np.array([0.5 * scene.outlet_width + r_w, 0.0])
+    rim = rim_mask(hopper.wall_position, scene)
+    right = hopper.wall_position[(hopper.wall_position[:, 0] > 0) & ~hopper.is_lid]
+    rim_right = hopper.wall_position[rim & (hopper.wall_position[:, 0] > 0)]
+    offset = rim_right - rim_centre
+    # on the 45° line through the rim particle, from it to rim_length, at the rim's spacing
+    np.testing.assert_allclose(offset[:, 1], offset[:, 0], atol=1e-15)
+    reach = np.sort(np.hypot(*offset.T))
+    assert reach[0] == 0.0 and reach[-1] == pytest.approx(0.024, rel=1e-12)
+    assert np.diff(reach).max() <= 0.5 * scene.wall_particle_diameter + 1e-12
+    bend = rim_centre + 0.024 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)])
+    incline = right[~rim_mask(right, scene) & (right[:, 1] <= hopper.incline_top + 1e-12)]
+    # the wall above the bend: on the 60° line through the bend, up to the incline's top
+    normal = np.array([-math.sin(math.radians(60)), math.cos(math.radians(60))])
+    np.testing.assert_allclose((incline - bend) @ normal, 0.0, atol=1e-14)
+    assert incline[:, 1].max() == pytest.approx(incline_top(scene), rel=1e-12)
+    assert incline[:, 0].max() == pytest.approx(0.5 * scene.hopper_width + r_w, rel=1e-12)
+    # the initial lattice keeps clear of every wall particle
+    sites = lattice_sites(scene, 300)
+    gap = np.hypot(*(sites[:, None, :] - hopper.wall_position[None, :, :]).transpose(2, 0, 1))
+    assert gap.min() >= 0.5 * (scene.large_diameter + scene.wall_particle_diameter)
+    # the outline drawn runs at one wall radius from every rim and incline particle's centre
+    # (its last segment, a chord of the rim particle to the clear opening's edge, aside), and
+    # r_w / cos(7.5°) from the particle at the 15° bend
+    outline = hopper_outline(scene)[0][:-1]
+    for centre in np.vstack([rim_right, incline[incline[:, 1] < 0.06]]):
+        distance = min(_segment_distance(centre, a, b) for a, b in zip(outline[:-1], outline[1:]))
+        expected = r_w / math.cos(math.radians(7.5)) if np.allclose(centre, bend) else r_w
+        assert distance == pytest.approx(expected, abs=1e-12)
+
+
+def _segment_distance(p, a, b):
+    t = np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return float(np.hypot(*(a + t * (b - a) - p)))
+
+
+@pytest.mark.parametrize("angle,rim_length", [(30.0, 0.024), (45.0, 0.024), (60.0, 0.0)])
+def test_walls_no_steeper_than_the_rim_angle_are_built_as_before(angle, rim_length):
+    """Where nothing bends (θ ≤ rim_angle, or no rim) the walls are bit for bit those of a rim
+    that follows the wall (rim_angle = 90), and the rim angle stays out of task identities."""
+    from campaign.grid import task_identity
+    from kernel.geometry import build_hopper, hopper_outline
+
+    scene = Scene(wall_angle=angle, rim_length=rim_length, rim_angle=45.0)
+    straight = scene.replace(rim_angle=90.0)
+    assert not scene.rim_bends
+    np.testing.assert_array_equal(build_hopper(scene, 0.5).wall_position,
+                                  build_hopper(straight, 0.5).wall_position)
+    np.testing.assert_array_equal(hopper_outline(scene)[0], hopper_outline(straight)[0])
+    assert task_identity(scene.to_dict(), 0, 1) == task_identity(straight.to_dict(), 0, 1)
+    bent = Scene(wall_angle=60.0, rim_angle=45.0)
+    assert task_identity(bent.to_dict(), 0, 1) != task_identity(
+        bent.replace(rim_angle=90.0).to_dict(), 0, 1)
+
+
+def test_a_checkpoint_from_before_the_rim_could_bend_loads_with_a_straight_rim(tmp_path):
+    import json
+
+    import h5py
+
+    scene = Scene(**{**SMALL, "wall_angle": 60.0, "rim_length": 0.01, "n_grains": 40})
+    run = Realization(scene.replace(rim_angle=90.0), 5, packing_cache=False)
+    run.advance(0.01)
+    run.save_checkpoint(tmp_path / "old.h5")
+    with h5py.File(tmp_path / "old.h5", "r+") as f:
+        saved = json.loads(f.attrs["scene"])
+        del saved["rim_angle"]
+        f.attrs["scene"] = json.dumps(saved)
+    loaded = Realization.load_checkpoint(tmp_path / "old.h5")
+    assert loaded.scene.rim_angle == 90.0 and not loaded.scene.rim_bends
