@@ -82,10 +82,16 @@ def rows_of(table: int) -> list[dict]:
 
 def run_one(overrides: dict, seed: int, cache: str) -> dict:
     """One full discharge (settled or cached packing, lid removed, run to the end)."""
-    from kernel import Realization, Scene
+    from kernel import KernelError, Realization, Scene
 
     scene = Scene.from_dict(overrides)
-    res = Realization(scene, seed, packing_cache=cache).run(chunk=5.0)
+    try:
+        res = Realization(scene, seed, packing_cache=cache).run(chunk=5.0)
+    except KernelError as exc:  # one lost run, reported, not the whole table
+        return {"seed": seed, "status": f"failed ({exc.cause})", "error": str(exc),
+                "empty_time": math.nan, "mass_flux": math.nan, "n_jams": 0, "shakes": 0,
+                "shaking_time": math.nan, "total_mass": math.nan,
+                "packing_fraction": math.nan, "wall_time": math.nan}
     mass = scene.grain_mass(res.grain_diameter)
     return {"seed": seed, "status": res.status, "empty_time": float(res.empty_time),
             "mass_flux": float(res.mass_flux),
@@ -110,6 +116,7 @@ def summarise(row: dict, runs: list[dict]) -> dict:
             "mass_flux_mean": float(np.nanmean(flux)) if np.isfinite(flux).any() else math.nan,
             "n_jams_mean": float(np.mean([r["n_jams"] for r in runs])),
             "not_emptied": int(len(empty) - len(finite)),
+            "failed": int(sum("error" in r for r in runs)),
             "runs": runs}
 
 
@@ -240,6 +247,8 @@ def main(argv=None) -> int:
                   f"{rows[k]['label']} seed {seed}: empty {out['empty_time']:.2f} s "
                   f"(paper {rows[k]['published']:.2f}), flux {out['mass_flux']:.4f} kg/s, "
                   f"{out['n_jams']} jams, {out['status']}", file=sys.stderr, flush=True)
+            if "error" in out:
+                print(f"    {out['error']}", file=sys.stderr, flush=True)
 
     table = [summarise(rows[k], sorted(results[k], key=lambda r: r["seed"]))
              for k in range(len(rows))]

@@ -63,6 +63,11 @@ class KernelError(RuntimeError):
         self.cause = cause
         super().__init__(message)
 
+    def __reduce__(self):
+        # Rebuilt from both arguments when it crosses a process boundary (a worker pool would
+        # otherwise fail to unpickle it and break, taking every other run down with it).
+        return type(self), (self.cause, str(self))
+
 
 _FIXES = {
     "non-finite": "raise steps_per_collision (smaller Δt) or check the material parameters",

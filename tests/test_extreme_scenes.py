@@ -428,3 +428,13 @@ def test_grains_put_where_they_cannot_be_stop_the_run_at_once(flowing_checkpoint
         run.advance(0.01)
     assert info.value.cause == cause
     assert run.time == pytest.approx(start, abs=1e-12)  # the failing step is not counted
+
+
+def test_a_kernel_error_survives_the_trip_out_of_a_worker_process():
+    """bench.paper runs realizations in a process pool: an error that cannot be unpickled
+    broke the pool and lost every run in it."""
+    import pickle
+
+    err = pickle.loads(pickle.dumps(KernelError("settling", "the packing jitters")))
+    assert isinstance(err, KernelError) and err.cause == "settling"
+    assert str(err) == "the packing jitters"
