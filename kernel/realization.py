@@ -30,8 +30,10 @@ from .scene import GRAVITY, Scene
 SETTLE_CHECK_INTERVAL = 0.02
 """Settling is checked for rest every this many simulated seconds."""
 
-SETTLE_STALL_CHECKS = 25
-"""A settle whose fastest grain has made no progress for this many checks (0.5 s) is stopped."""
+SETTLE_STALL_CHECKS = 50
+"""A settle whose fastest grain has made no progress for this many checks (1 s) is stopped.
+(25 stopped a tall θ = 60° fill whose surface crept for 29 checks before it came to rest;
+docs/numerics.md.)"""
 SETTLE_STALL_PROGRESS = 0.9
 """Progress: the fastest-grain speed falls below this fraction of its lowest earlier value."""
 
