@@ -17,6 +17,7 @@ step; the angular velocity and its derivatives are integrated as usual.
   e = 0.5, δ = 50 (tests/test_kernel_collisions.py).
 """
 
+import numpy as np
 from numba import njit
 
 GEAR_C0 = 19.0 / 90.0
@@ -125,3 +126,203 @@ def verlet_correct(x, phi, i, ax, ay, alpha, half_dt2):
     x[i, 2, 0] = new_x
     x[i, 2, 1] = new_y
     phi[i, 2] = new_phi
+
+
+# --- the block layout the run loop integrates on ------------------------------------------------
+
+LANES = 16
+"""Grains per block. The corrector's loop over a block's lanes is what LLVM vectorizes; it
+treats a loop of fewer than 16 iterations as tiny and then refuses the runtime alias checks that
+Numba's arrays need (it cannot know they do not overlap), so 16 is the shortest that works."""
+G_X = 0             # x-derivatives x_k at G_X + k, k = 0..4 (scaled, m)
+G_Y = 5             # y-derivatives
+G_PHI = 10          # rotation derivatives phi_k at G_PHI + k - 1, k = 1..4 (phi_0 stays 0)
+G_INV_MASS = 14     # 1/kg
+G_INV_INERTIA = 15  # 1/(kg m²)
+G_PX = 16           # the corrected position (m), Δt·v (m) and Δt·ω of the last corrector pass,
+G_PY = 17           # for the checks and observers that run after it
+G_SX = 18
+G_SY = 19
+G_SPIN = 20
+N_FIELDS = 21
+BLOCK = N_FIELDS * LANES
+"""Floats a block holds: field f of lane l of block b is ``g[b * BLOCK + f * LANES + l]``, so a
+field of the block's 16 grains is one contiguous run (what the vector loads read) and a
+block is 2.6 kB."""
+
+
+@njit(cache=True, inline="always")
+def slot(i):
+    """Offset of grain i's field 0 in the block array."""
+    return (i >> 4) * BLOCK + (i & (LANES - 1))
+
+
+@njit(cache=True, error_model="numpy")
+def new_blocks(capacity):
+    """A block array for ``capacity`` grains (zeroed: a lane past the grains is never read)."""
+    return np.zeros(((capacity + LANES - 1) // LANES) * BLOCK)
+
+
+@njit(cache=True, error_model="numpy")
+def to_blocks(g, x, phi, inv_mass, inv_inertia, n):
+    """Copy grains 0..n−1 of the state (``x`` [n, 5, 2], ``phi`` [n, 5]) into the block array."""
+    for i in range(n):
+        o = slot(i)
+        for k in range(5):
+            g[o + (G_X + k) * LANES] = x[i, k, 0]
+            g[o + (G_Y + k) * LANES] = x[i, k, 1]
+        for k in range(1, 5):
+            g[o + (G_PHI + k - 1) * LANES] = phi[i, k]
+        g[o + G_INV_MASS * LANES] = inv_mass[i]
+        g[o + G_INV_INERTIA * LANES] = inv_inertia[i]
+
+
+@njit(cache=True, error_model="numpy")
+def from_blocks(g, x, phi, n):
+    """Copy the derivatives of grains 0..n−1 back into the state."""
+    for i in range(n):
+        o = slot(i)
+        for k in range(5):
+            x[i, k, 0] = g[o + (G_X + k) * LANES]
+            x[i, k, 1] = g[o + (G_Y + k) * LANES]
+        for k in range(1, 5):
+            phi[i, k] = g[o + (G_PHI + k - 1) * LANES]
+
+
+@njit(cache=True, inline="always")
+def _gear_axis(g, o, f, c, predict):
+    """Gear-correct the five derivatives of one axis at fields f..f+4 of the grain at offset o
+    by c (and predict them one step ahead); returns the corrected x_0 and x_1. The operations,
+    and their order, are those of the per-grain form this replaced, so the results are the
+    same bits."""
+    y0 = g[o + f * LANES] + GEAR_C0 * c
+    y1 = g[o + (f + 1) * LANES] + GEAR_C1 * c
+    y2 = g[o + (f + 2) * LANES] + c
+    y3 = g[o + (f + 3) * LANES] + GEAR_C3 * c
+    y4 = g[o + (f + 4) * LANES] + GEAR_C4 * c
+    if predict:
+        g[o + f * LANES] = y0 + y1 + y2 + y3 + y4
+        g[o + (f + 1) * LANES] = y1 + 2.0 * y2 + 3.0 * y3 + 4.0 * y4
+        g[o + (f + 2) * LANES] = y2 + 3.0 * y3 + 6.0 * y4
+        g[o + (f + 3) * LANES] = y3 + 4.0 * y4
+    else:
+        g[o + f * LANES] = y0
+        g[o + (f + 1) * LANES] = y1
+        g[o + (f + 2) * LANES] = y2
+        g[o + (f + 3) * LANES] = y3
+    g[o + (f + 4) * LANES] = y4
+    return y0, y1
+
+
+@njit(cache=True, inline="always")
+def gear_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
+    """Correct the grain at offset o with the accelerations found at the predicted state (m/s²,
+    rad/s²), and with ``predict`` predict it one step ahead in the same pass. A grain that is
+    not ``live`` (parked, all derivatives 0 but its x_0) gets a correction of exactly 0, which
+    leaves it exactly where it is, so the loop needs no branch. Stores the corrected position
+    (m), Δt·v (m) and Δt·ω in the G_PX..G_SPIN fields."""
+    cx = ax * half_dt2 - g[o + (G_X + 2) * LANES]
+    cy = ay * half_dt2 - g[o + (G_Y + 2) * LANES]
+    cp = alpha * half_dt2 - g[o + (G_PHI + 1) * LANES]
+    cx = cx if live else 0.0
+    cy = cy if live else 0.0
+    cp = cp if live else 0.0
+    px, sx = _gear_axis(g, o, G_X, cx, predict)
+    py, sy = _gear_axis(g, o, G_Y, cy, predict)
+    p1 = g[o + G_PHI * LANES] + GEAR_C1 * cp
+    p2 = g[o + (G_PHI + 1) * LANES] + cp
+    p3 = g[o + (G_PHI + 2) * LANES] + GEAR_C3 * cp
+    p4 = g[o + (G_PHI + 3) * LANES] + GEAR_C4 * cp
+    if predict:
+        g[o + G_PHI * LANES] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
+        g[o + (G_PHI + 1) * LANES] = p2 + 3.0 * p3 + 6.0 * p4
+        g[o + (G_PHI + 2) * LANES] = p3 + 4.0 * p4
+    else:
+        g[o + G_PHI * LANES] = p1
+        g[o + (G_PHI + 1) * LANES] = p2
+        g[o + (G_PHI + 2) * LANES] = p3
+    g[o + (G_PHI + 3) * LANES] = p4
+    g[o + G_PX * LANES] = px
+    g[o + G_PY * LANES] = py
+    g[o + G_SX * LANES] = sx
+    g[o + G_SY * LANES] = sy
+    g[o + G_SPIN * LANES] = p1
+    return px, py, sx, sy, p1
+
+
+@njit(cache=True, inline="always")
+def gear_predict_block(g, o):
+    """:func:`gear_predict` on the block layout."""
+    for f in (G_X, G_Y):
+        x0 = g[o + f * LANES]
+        x1 = g[o + (f + 1) * LANES]
+        x2 = g[o + (f + 2) * LANES]
+        x3 = g[o + (f + 3) * LANES]
+        x4 = g[o + (f + 4) * LANES]
+        g[o + f * LANES] = x0 + x1 + x2 + x3 + x4
+        g[o + (f + 1) * LANES] = x1 + 2.0 * x2 + 3.0 * x3 + 4.0 * x4
+        g[o + (f + 2) * LANES] = x2 + 3.0 * x3 + 6.0 * x4
+        g[o + (f + 3) * LANES] = x3 + 4.0 * x4
+    p1 = g[o + G_PHI * LANES]
+    p2 = g[o + (G_PHI + 1) * LANES]
+    p3 = g[o + (G_PHI + 2) * LANES]
+    p4 = g[o + (G_PHI + 3) * LANES]
+    g[o + G_PHI * LANES] = p1 + 2.0 * p2 + 3.0 * p3 + 4.0 * p4
+    g[o + (G_PHI + 1) * LANES] = p2 + 3.0 * p3 + 6.0 * p4
+    g[o + (G_PHI + 2) * LANES] = p3 + 4.0 * p4
+
+
+@njit(cache=True, inline="always")
+def _verlet_predict_axis(g, o, f):
+    x1 = g[o + (f + 1) * LANES] + g[o + (f + 2) * LANES]
+    g[o + f * LANES] += x1
+    g[o + (f + 1) * LANES] = x1 + (2.0 * g[o + (f + 2) * LANES] - g[o + (f + 3) * LANES])
+
+
+@njit(cache=True, inline="always")
+def verlet_predict_block(g, o):
+    """:func:`verlet_predict` on the block layout."""
+    _verlet_predict_axis(g, o, G_X)
+    _verlet_predict_axis(g, o, G_Y)
+    p1 = g[o + G_PHI * LANES] + g[o + (G_PHI + 1) * LANES]
+    g[o + G_PHI * LANES] = p1 + (2.0 * g[o + (G_PHI + 1) * LANES] - g[o + (G_PHI + 2) * LANES])
+
+
+@njit(cache=True, inline="always")
+def _verlet_correct_axis(g, o, f, new):
+    x2 = g[o + (f + 2) * LANES]
+    g[o + (f + 1) * LANES] += g[o + (f + 3) * LANES] - 2.0 * x2 + new
+    g[o + (f + 3) * LANES] = x2
+    g[o + (f + 2) * LANES] = new
+
+
+@njit(cache=True, inline="always")
+def verlet_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
+    """:func:`verlet_correct` on the block layout, then with ``predict`` :func:`verlet_predict`;
+    a grain that is not ``live`` gets new accelerations of exactly 0 (its derivatives are 0),
+    which leaves it parked. Stores and returns the corrected values like
+    :func:`gear_correct_block`."""
+    new_x = ax * half_dt2
+    new_y = ay * half_dt2
+    new_phi = alpha * half_dt2
+    new_x = new_x if live else 0.0
+    new_y = new_y if live else 0.0
+    new_phi = new_phi if live else 0.0
+    _verlet_correct_axis(g, o, G_X, new_x)
+    _verlet_correct_axis(g, o, G_Y, new_y)
+    # The rotation's slots 1..3 sit where an axis's would if its slot 0 were the field before
+    # G_PHI; the correction never touches slot 0.
+    _verlet_correct_axis(g, o, G_PHI - 1, new_phi)
+    px = g[o + G_X * LANES]
+    py = g[o + G_Y * LANES]
+    sx = g[o + (G_X + 1) * LANES]
+    sy = g[o + (G_Y + 1) * LANES]
+    spin = g[o + G_PHI * LANES]
+    if predict:
+        verlet_predict_block(g, o)
+    g[o + G_PX * LANES] = px
+    g[o + G_PY * LANES] = py
+    g[o + G_SX * LANES] = sx
+    g[o + G_SY * LANES] = sy
+    g[o + G_SPIN * LANES] = spin
+    return px, py, sx, sy, spin
