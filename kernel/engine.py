@@ -26,14 +26,14 @@ rebuilt on a tighter (and still safe) displacement test than the usual one.
 
 import math
 
+import numpy as np
 from numba import njit
 
 from . import layout as L
 from .forces import add_contact_forces, new_work, refresh_work
-from .integrators import (BLOCK, G_INV_INERTIA, G_INV_MASS, G_PHI, G_PX, G_PY, G_SPIN, G_SX,
-                          G_SY, G_X, G_Y, LANES, from_blocks, gear_correct_block,
-                          gear_predict_block, new_blocks, slot, to_blocks, verlet_correct_block,
-                          verlet_predict_block)
+from .integrators import (BLOCK, G_INV_INERTIA, G_INV_MASS, G_PHI, G_X, G_Y, LANES,
+                          from_blocks, gear_correct_block, gear_predict_block, new_blocks, slot,
+                          to_blocks, verlet_correct_block, verlet_predict_block)
 from .monitor import (accumulate_fields, censor_final_flow, close_field_window,
                       count_monitor_regions, jam_monitor)
 from .neighbours import rebuild
@@ -84,8 +84,10 @@ def _park(g, o, phi, grain_id, i):
 
 
 @njit(cache=True, inline="always")
-def _correct_grain(g, o, i, force, torque, alive, half_dt2, gravity, inv_dt, gear, predict, c):
-    """Correct (and with ``predict`` predict) grain i at offset o of the block array, and
+def _correct_grain(g, o, corr, lane, i, force, torque, alive, half_dt2, gravity, inv_dt, gear,
+                   predict, c):
+    """Correct (and with ``predict`` predict) grain i at offset o of the block array, put its
+    corrected position (m), Δt·v (m) and Δt·ω in lane ``lane`` of ``corr`` [5 · LANES], and
     classify it for the checks and the monitor, branch-free so that the loop over a block's
     lanes vectorizes. ``c`` holds the frame and the lines: (disp_x, disp_y, wall_vy, side_x,
     top_y, exit_line, half_outlet, region_depth, fall_speed, arch_height). Returns 0/1 flags:
@@ -103,6 +105,11 @@ def _correct_grain(g, o, i, force, torque, alive, half_dt2, gravity, inv_dt, gea
     else:
         px, py, sx, sy, spin = verlet_correct_block(g, o, ax, ay, alpha, half_dt2, live,
                                                     predict)
+    corr[lane] = px
+    corr[LANES + lane] = py
+    corr[2 * LANES + lane] = sx
+    corr[3 * LANES + lane] = sy
+    corr[4 * LANES + lane] = spin
     finite = math.isfinite(px) & math.isfinite(py) & math.isfinite(spin)
     qx = px - disp_x
     qy = py - disp_y
@@ -119,39 +126,98 @@ def _correct_grain(g, o, i, force, torque, alive, half_dt2, gravity, inv_dt, gea
 
 
 @njit(cache=True, inline="always")
-def _correct_all(g, n, force, torque, alive, half_dt2, gravity, inv_dt, gear, predict, c):
-    """:func:`_correct_grain` for grains 0..n−1: block by block (the vectorized loop over the
-    lanes), then the last partial block. Returns the sums of its flags."""
-    n_bad = 0
-    n_leave = 0
+def _finish_block(g, base, corr, first, count, n_bad, n_leave, fuse, fields, t, inv_dt,
+                  gravity, grains, exit_time, kin, normal_load, field_acc, c, fc, box):
+    """The scalar part of the corrector for the block of ``count`` grains from grain
+    ``first`` (at offset ``base``), while its data are in the L1 cache: the checks in grain
+    order when the vectorized pass flagged one (the first bad grain decides the status, as if
+    the grains were checked one by one), the grains that left, the fields, the kinematics
+    rows and the displacement box. Returns the status and the box."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    disp_x, disp_y, wall_vy, side_x, top_y, exit_line, half_outlet, region_depth, fall_speed, \
+        arch_height = c
+    fx_lo, fy_lo, fcell_inv, fnx, fny = fc
+    lo_x, hi_x, lo_y, hi_y = box
+    for lane in range(count):
+        i = first + lane
+        if not alive[i]:
+            continue
+        o = base + lane
+        px = corr[lane]
+        py = corr[LANES + lane]
+        if n_bad > 0:
+            if not (math.isfinite(px) and math.isfinite(py)
+                    and math.isfinite(corr[4 * LANES + lane])):
+                return L.ERR_NONFINITE, (lo_x, hi_x, lo_y, hi_y)
+            if abs(px - disp_x) > side_x or py - disp_y > top_y:
+                return L.ERR_ESCAPE, (lo_x, hi_x, lo_y, hi_y)
+        if n_leave > 0 and py - disp_y < exit_line:
+            exit_time[grain_id[i]] = t
+            alive[i] = 0
+            _park(g, o, phi, grain_id, i)
+            _store_kinematics(g, o, inv_dt, kin, i)
+            continue
+        if fields:
+            accumulate_fields(field_acc, px - disp_x, py - disp_y, corr[2 * LANES + lane] * inv_dt,
+                              corr[3 * LANES + lane] * inv_dt,
+                              normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo, fcell_inv, fnx,
+                              fny)
+        if fuse:
+            _store_kinematics(g, o, inv_dt, kin, i)
+            lo_x, hi_x, lo_y, hi_y = _grow_box(g, o, x_build, i, lo_x, hi_x, lo_y, hi_y)
+    return L.RUNNING, (lo_x, hi_x, lo_y, hi_y)
+
+
+@njit(cache=True, inline="always")
+def _correct_all(g, corr, n, force, torque, half_dt2, gravity, inv_dt, gear, predict, fuse,
+                 fields, t, grains, exit_time, kin, normal_load, field_acc, c, fc):
+    """Correct every grain, block by block: the vectorized pass over a block's lanes
+    (:func:`_correct_grain`), then :func:`_finish_block` on the same block. Returns the status,
+    the grains that stay, the monitor's tallies and the displacement box of the predicted
+    grains (m)."""
+    alive = grains[8]
     n_stay = 0
     region = 0
     above = 0
     in_hopper = 0
-    n_full = n // LANES
-    for b in range(n_full):
+    box = (math.inf, -math.inf, math.inf, -math.inf)
+    n_blocks = (n + LANES - 1) // LANES
+    for b in range(n_blocks):
         base = b * BLOCK
         first = b * LANES
-        for lane in range(LANES):
-            f0, f1, f2, f3, f4, f5 = _correct_grain(g, base + lane, first + lane, force, torque,
-                                                    alive, half_dt2, gravity, inv_dt, gear,
-                                                    predict, c)
-            n_bad += f0
-            n_leave += f1
-            n_stay += f2
-            region += f3
-            above += f4
-            in_hopper += f5
-    for i in range(n_full * LANES, n):
-        f0, f1, f2, f3, f4, f5 = _correct_grain(g, slot(i), i, force, torque, alive, half_dt2,
-                                                gravity, inv_dt, gear, predict, c)
-        n_bad += f0
-        n_leave += f1
-        n_stay += f2
-        region += f3
-        above += f4
-        in_hopper += f5
-    return n_bad, n_leave, n_stay, region, above, in_hopper
+        n_bad = 0
+        n_leave = 0
+        if first + LANES <= n:
+            count = LANES
+            for lane in range(LANES):
+                f0, f1, f2, f3, f4, f5 = _correct_grain(g, base + lane, corr, lane, first + lane,
+                                                        force, torque, alive, half_dt2, gravity,
+                                                        inv_dt, gear, predict, c)
+                n_bad += f0
+                n_leave += f1
+                n_stay += f2
+                region += f3
+                above += f4
+                in_hopper += f5
+        else:
+            count = n - first
+            for lane in range(count):
+                f0, f1, f2, f3, f4, f5 = _correct_grain(g, base + lane, corr, lane, first + lane,
+                                                        force, torque, alive, half_dt2, gravity,
+                                                        inv_dt, gear, predict, c)
+                n_bad += f0
+                n_leave += f1
+                n_stay += f2
+                region += f3
+                above += f4
+                in_hopper += f5
+        if fuse or fields or n_bad > 0 or n_leave > 0:
+            status, box = _finish_block(g, base, corr, first, count, n_bad, n_leave, fuse, fields,
+                                        t, inv_dt, gravity, grains, exit_time, kin, normal_load,
+                                        field_acc, c, fc, box)
+            if status != L.RUNNING:
+                return status, n_stay, region, above, in_hopper, box
+    return L.RUNNING, n_stay, region, above, in_hopper, box
 
 
 @njit(cache=True, error_model="numpy")
@@ -205,6 +271,8 @@ def _steps(g, grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, 
     fy_lo = prm[L.P_FIELD_Y_LO]
     fnx = iprm[L.I_FIELD_NX]
     fny = iprm[L.I_FIELD_NY]
+    field_grid = (fx_lo, fy_lo, fcell_inv, fnx, fny)
+    corr = np.empty(5 * LANES)
 
     # The predictor of the next step is fused into the corrector loop of this one (one pass
     # over the grains instead of two); ``predicted`` says the grains are already predicted. A
@@ -273,73 +341,33 @@ def _steps(g, grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, 
         if status != L.RUNNING:
             return status
 
-        # Correct this step and, when fusing, predict the next, in one vectorized pass that
-        # also classifies every grain; then a scalar pass for what cannot be vectorized (the
-        # kinematics rows, the displacement box, the fields, the grains that left).
-        disp_x = fs[L.F_DISP_X]
-        disp_y = fs[L.F_DISP_Y]
-        wall_vy = fs[L.F_WVEL_Y]
-        lines = (disp_x, disp_y, wall_vy, side_x, top_y, exit_line, half_outlet, region_depth,
-                 fall_speed, arch_height)
+        # Correct this step and, when fusing, predict the next: per block of grains, a
+        # vectorized pass that also classifies them, then a scalar pass for what cannot be
+        # vectorized (the kinematics rows, the displacement box, the fields, the grains that
+        # left).
+        lines = (fs[L.F_DISP_X], fs[L.F_DISP_Y], fs[L.F_WVEL_Y], side_x, top_y, exit_line,
+                 half_outlet, region_depth, fall_speed, arch_height)
         if gear and fuse:
-            n_bad, n_leave, n_alive, region_count, above_count, in_hopper = _correct_all(
-                g, n, force_flat, torque, alive, half_dt2, gravity, inv_dt, True, True, lines)
+            status, n_alive, region_count, above_count, in_hopper, box = _correct_all(
+                g, corr, n, force_flat, torque, half_dt2, gravity, inv_dt, True, True, True,
+                fields, t, grains, exit_time, kin, normal_load, field_acc, lines, field_grid)
         elif gear:
-            n_bad, n_leave, n_alive, region_count, above_count, in_hopper = _correct_all(
-                g, n, force_flat, torque, alive, half_dt2, gravity, inv_dt, True, False, lines)
+            status, n_alive, region_count, above_count, in_hopper, box = _correct_all(
+                g, corr, n, force_flat, torque, half_dt2, gravity, inv_dt, True, False, False,
+                fields, t, grains, exit_time, kin, normal_load, field_acc, lines, field_grid)
         elif fuse:
-            n_bad, n_leave, n_alive, region_count, above_count, in_hopper = _correct_all(
-                g, n, force_flat, torque, alive, half_dt2, gravity, inv_dt, False, True, lines)
+            status, n_alive, region_count, above_count, in_hopper, box = _correct_all(
+                g, corr, n, force_flat, torque, half_dt2, gravity, inv_dt, False, True, True,
+                fields, t, grains, exit_time, kin, normal_load, field_acc, lines, field_grid)
         else:
-            n_bad, n_leave, n_alive, region_count, above_count, in_hopper = _correct_all(
-                g, n, force_flat, torque, alive, half_dt2, gravity, inv_dt, False, False, lines)
+            status, n_alive, region_count, above_count, in_hopper, box = _correct_all(
+                g, corr, n, force_flat, torque, half_dt2, gravity, inv_dt, False, False, False,
+                fields, t, grains, exit_time, kin, normal_load, field_acc, lines, field_grid)
         force[:n] = 0.0
         torque[:n] = 0.0
-        if n_bad > 0:
-            # The first bad grain in order decides the status, as if the grains had been
-            # checked one by one; the grains before it that left are logged.
-            for i in range(n):
-                if not alive[i]:
-                    continue
-                o = slot(i)
-                px = g[o + G_PX * LANES]
-                py = g[o + G_PY * LANES]
-                if not (math.isfinite(px) and math.isfinite(py)
-                        and math.isfinite(g[o + G_SPIN * LANES])):
-                    return L.ERR_NONFINITE
-                qx = px - disp_x
-                qy = py - disp_y
-                if abs(qx) > side_x or qy > top_y:
-                    return L.ERR_ESCAPE
-                if qy < exit_line:
-                    exit_time[grain_id[i]] = t
-                    alive[i] = 0
-                    _park(g, o, phi, grain_id, i)
-        next_lo_x = math.inf
-        next_hi_x = -math.inf
-        next_lo_y = math.inf
-        next_hi_y = -math.inf
-        if fuse or fields or n_leave > 0:
-            for i in range(n):
-                if not alive[i]:
-                    continue
-                o = slot(i)
-                if n_leave > 0 and g[o + G_PY * LANES] - disp_y < exit_line:
-                    exit_time[grain_id[i]] = t
-                    alive[i] = 0
-                    _park(g, o, phi, grain_id, i)
-                    _store_kinematics(g, o, inv_dt, kin, i)
-                    continue
-                if fields:
-                    accumulate_fields(field_acc, g[o + G_PX * LANES] - disp_x,
-                                      g[o + G_PY * LANES] - disp_y,
-                                      g[o + G_SX * LANES] * inv_dt, g[o + G_SY * LANES] * inv_dt,
-                                      normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo,
-                                      fcell_inv, fnx, fny)
-                if fuse:
-                    _store_kinematics(g, o, inv_dt, kin, i)
-                    next_lo_x, next_hi_x, next_lo_y, next_hi_y = _grow_box(
-                        g, o, x_build, i, next_lo_x, next_hi_x, next_lo_y, next_hi_y)
+        if status != L.RUNNING:
+            return status
+        next_lo_x, next_hi_x, next_lo_y, next_hi_y = box
 
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive

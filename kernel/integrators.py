@@ -139,16 +139,13 @@ G_Y = 5             # y-derivatives
 G_PHI = 10          # rotation derivatives phi_k at G_PHI + k - 1, k = 1..4 (phi_0 stays 0)
 G_INV_MASS = 14     # 1/kg
 G_INV_INERTIA = 15  # 1/(kg m²)
-G_PX = 16           # the corrected position (m), Δt·v (m) and Δt·ω of the last corrector pass,
-G_PY = 17           # for the checks and observers that run after it
-G_SX = 18
-G_SY = 19
-G_SPIN = 20
-N_FIELDS = 21
+N_FIELDS = 16
 BLOCK = N_FIELDS * LANES
 """Floats a block holds: field f of lane l of block b is ``g[b * BLOCK + f * LANES + l]``, so a
 field of the block's 16 grains is one contiguous run (what the vector loads read) and a
-block is 2.6 kB."""
+block is 2 kB. It holds no more than the state's arrays it stands for: a step's arrays
+already overflow the 2 MB L2 cache, and a larger block array made the vectorized corrector
+no faster than the scalar one (BENCHMARKS.md)."""
 
 
 @njit(cache=True, inline="always")
@@ -219,8 +216,8 @@ def gear_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
     """Correct the grain at offset o with the accelerations found at the predicted state (m/s²,
     rad/s²), and with ``predict`` predict it one step ahead in the same pass. A grain that is
     not ``live`` (parked, all derivatives 0 but its x_0) gets a correction of exactly 0, which
-    leaves it exactly where it is, so the loop needs no branch. Stores the corrected position
-    (m), Δt·v (m) and Δt·ω in the G_PX..G_SPIN fields."""
+    leaves it exactly where it is, so the loop needs no branch. Returns the corrected position
+    (m), Δt·v (m) and Δt·ω."""
     cx = ax * half_dt2 - g[o + (G_X + 2) * LANES]
     cy = ay * half_dt2 - g[o + (G_Y + 2) * LANES]
     cp = alpha * half_dt2 - g[o + (G_PHI + 1) * LANES]
@@ -242,11 +239,6 @@ def gear_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
         g[o + (G_PHI + 1) * LANES] = p2
         g[o + (G_PHI + 2) * LANES] = p3
     g[o + (G_PHI + 3) * LANES] = p4
-    g[o + G_PX * LANES] = px
-    g[o + G_PY * LANES] = py
-    g[o + G_SX * LANES] = sx
-    g[o + G_SY * LANES] = sy
-    g[o + G_SPIN * LANES] = p1
     return px, py, sx, sy, p1
 
 
@@ -300,8 +292,7 @@ def _verlet_correct_axis(g, o, f, new):
 def verlet_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
     """:func:`verlet_correct` on the block layout, then with ``predict`` :func:`verlet_predict`;
     a grain that is not ``live`` gets new accelerations of exactly 0 (its derivatives are 0),
-    which leaves it parked. Stores and returns the corrected values like
-    :func:`gear_correct_block`."""
+    which leaves it parked. Returns the corrected values like :func:`gear_correct_block`."""
     new_x = ax * half_dt2
     new_y = ay * half_dt2
     new_phi = alpha * half_dt2
@@ -320,9 +311,4 @@ def verlet_correct_block(g, o, ax, ay, alpha, half_dt2, live, predict):
     spin = g[o + G_PHI * LANES]
     if predict:
         verlet_predict_block(g, o)
-    g[o + G_PX * LANES] = px
-    g[o + G_PY * LANES] = py
-    g[o + G_SX * LANES] = sx
-    g[o + G_SY * LANES] = sy
-    g[o + G_SPIN * LANES] = spin
     return px, py, sx, sy, spin
