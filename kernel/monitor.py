@@ -1,8 +1,8 @@
 """What the run loop observes: the jam monitor (MODEL.md, "Jams and shakes") and the
 coarse-grained fields (MODEL.md, "What is measured").
 
-Per step the corrector calls :func:`count_monitor_regions` (in its vectorized loop) and
-:func:`accumulate_fields` (in its scalar pass) for each live grain, then the run loop calls :func:`jam_monitor` once, and
+Per step the corrector calls :func:`count_monitor_regions` and :func:`accumulate_fields` for
+each live grain (inlined into its loop), then the run loop calls :func:`jam_monitor` once, and
 :func:`close_field_window` at the end of each field window.
 """
 
@@ -25,12 +25,14 @@ def count_monitor_regions(qx, qy, vy, half_outlet, region_depth, fall_speed, arc
     Only falling grains are flow: the region starts at the rims' centre line, so a keystone
     wedged in the opening with its centre just below that line sits in the region, at rest,
     for as long as the jam lasts (docs/model.md, "Jams and shakes")."""
-    # Branch-free (sums of comparisons), so that the corrector's loop vectorizes with it.
-    inside = abs(qx) < half_outlet
-    below = qy < 0.0
-    region_count += inside & below & (qy > -region_depth) & (vy < -fall_speed)
-    above_count += inside & (not below) & (qy < arch_height)
-    in_hopper += qy >= 0.0
+    if abs(qx) < half_outlet:
+        if qy < 0.0:
+            if qy > -region_depth and vy < -fall_speed:
+                region_count += 1
+        elif qy < arch_height:
+            above_count += 1
+    if qy >= 0.0:
+        in_hopper += 1
     return region_count, above_count, in_hopper
 
 
