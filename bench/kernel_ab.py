@@ -27,12 +27,12 @@ compared, including those from before this module existed.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import subprocess
 import sys
 import tarfile
-import io
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +50,9 @@ VARIANTS = {
     "monitor off": {"iprm": {"I_JAM": 0}},
 }
 """Changes to the saved state's parameter slots (names from ``kernel.layout``; a string value
-names a layout constant). The saved state is the benchmark's: rim_length = 0, fields off."""
+names a layout constant). The saved state is the benchmark's: rim_length = 0, fields off. The
+rim variant gives the default rim length a friction (0.2) other than the walls' (0.8), so that
+the rim's branch changes forces."""
 
 WORKER = r'''
 import hashlib, json, sys, time
@@ -224,7 +226,8 @@ def main(argv=None) -> int:
             ha, hb = a(cmd="hash", change=change), b(cmd="hash", change=change)
             differ = sorted(k for k in ha if ha[k] != hb.get(k))
             out["bits"][name] = differ
-            print(f"{name:<18} {'bit-identical' if not differ else 'DIFFERS: ' + ', '.join(differ)}")
+            verdict = "DIFFERS: " + ", ".join(differ) if differ else "bit-identical"
+            print(f"{name:<18} {verdict}")
         if not args.bits_only:
             windows_a, windows_b = [], []
             for r in range(args.rounds):
