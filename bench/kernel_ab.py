@@ -37,8 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.options import at_least
+
 MIN_ROUNDS = 5
 """Fewest interleaved rounds a median is reported from (bench.speed's rule)."""
+ROBUST = "a median of fewer interleaved rounds is not robust on a shared machine"
 
 VARIANTS = {
     "baseline": {},
@@ -162,30 +165,14 @@ def speedup(windows_a: list[dict], windows_b: list[dict]) -> dict:
             "ns_a": float(np.median(ns_a)), "ns_b": float(np.median(ns_b))}
 
 
-def _rounds(text: str) -> int:
-    value = int(text)
-    if value < MIN_ROUNDS:
-        raise argparse.ArgumentTypeError(
-            f"--rounds must be >= {MIN_ROUNDS} (a median of fewer interleaved rounds is not "
-            f"robust on a shared machine), got {value}")
-    return value
-
-
-def _steps(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--steps must be >= 1, got {value}")
-    return value
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m bench.kernel_ab",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--a", required=True, help="baseline revision (any git commit-ish)")
     parser.add_argument("--b", required=True, help="revision compared with it")
-    parser.add_argument("--rounds", type=_rounds, default=7,
+    parser.add_argument("--rounds", type=at_least(MIN_ROUNDS, "--rounds", ROBUST), default=7,
                         help=f"interleaved rounds A B A B ... (default 7, minimum {MIN_ROUNDS})")
-    parser.add_argument("--steps", type=_steps, default=5000,
+    parser.add_argument("--steps", type=at_least(1, "--steps"), default=5000,
                         help="steps per timed window (default 5000: 1,000 proved too short)")
     parser.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[1],
                         help="git repository the revisions are taken from (default: this one)")

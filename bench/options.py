@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tomllib
 from typing import Any
@@ -24,3 +25,16 @@ def scene_overrides(items: list[str], prog: str) -> dict[str, Any]:
             value = text.strip()
         out[key] = value
     return out
+
+
+def at_least(minimum: int, option: str, why: str = ""):
+    """An argparse type: an integer no smaller than ``minimum``; the error names ``option``,
+    the bound and, if given, ``why`` it is there."""
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < minimum:
+            reason = f" ({why})" if why else ""
+            raise argparse.ArgumentTypeError(
+                f"{option} must be >= {minimum}{reason}, got {value}")
+        return value
+    return parse

@@ -35,6 +35,7 @@ import time
 
 import numpy as np
 
+from bench.options import at_least
 from kernel import layout as L
 from kernel.realization import Realization
 from kernel.scene import Scene
@@ -383,13 +384,7 @@ def bench_compile(args) -> dict:
     return {"compile": {"cold_seconds": cold, "cached_seconds": warm}}
 
 
-def _pairs(text: str) -> int:
-    value = int(text)
-    if value < MIN_PAIRS:
-        raise argparse.ArgumentTypeError(
-            f"--pairs must be >= {MIN_PAIRS} (a median of fewer interleaved pairs is not "
-            f"robust on a shared machine), got {value}")
-    return value
+ROBUST_PAIRS = "a median of fewer interleaved pairs is not robust on a shared machine"
 
 
 def _positive(kind):
@@ -408,7 +403,8 @@ def main(argv=None) -> int:
                              "seconds on the faster code)")
     parser.add_argument("--min-window", type=_positive(float), default=2.0,
                         help="shortest timed window, wall seconds (default 2)")
-    parser.add_argument("--pairs", type=_pairs, default=MIN_PAIRS,
+    parser.add_argument("--pairs", type=at_least(MIN_PAIRS, "--pairs", ROBUST_PAIRS),
+                        default=MIN_PAIRS,
                         help=f"interleaved rounds (A B A B ...; default and minimum {MIN_PAIRS})")
     parser.add_argument("--warmup", type=_positive(float), default=0.5,
                         help="simulated seconds of discharge before timing (default 0.5)")

@@ -69,9 +69,10 @@ def test_window_is_long_enough_for_the_faster_code():
     assert speed.window_steps(1.0, 0, 1.0) >= 1
 
 
-def test_pairs_below_five_are_refused():
+def test_pairs_below_five_are_refused(capsys):
     with pytest.raises(SystemExit):
         speed.main(["--pairs", "3"])
+    assert "--pairs must be >= 5 (a median of fewer interleaved pairs" in capsys.readouterr().err
 
 
 def test_median_breakdown_over_windows():
