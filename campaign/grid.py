@@ -218,9 +218,11 @@ def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
     ``rim_angle`` is left out where it builds nothing (no rim, or walls no steeper than it), so
     that the tasks of campaigns begun before the rim could bend keep their ids where their
     walls are the same."""
+    from kernel.scene import walls_bend_at_rim
+
     out = {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
-    if "rim_angle" in out and not (out.get("rim_length", 0.0) > 0.0
-                                   and out.get("wall_angle", 0.0) > out["rim_angle"]):
+    if "rim_angle" in out and not walls_bend_at_rim(out["rim_length"], out["wall_angle"],
+                                                    out["rim_angle"]):
         del out["rim_angle"]
     return out
 

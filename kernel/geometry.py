@@ -110,10 +110,10 @@ def build_hopper(scene: Scene, fill_top: float) -> Hopper:
 
     rim = np.array([half_outlet + r_w, 0.0])
     top = np.array([x_side, y_incline])
+    rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
     if scene.rim_bends:
         # The outlet's edge chamfered: the rim row at rim_angle, then the wall at θ.
         junction = rim + _bend(scene)
-        rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
         right_incline = _row(rim, junction, rim_spacing)
         if junction[0] < top[0] - 1e-12:
             right_incline = np.vstack([right_incline, _row(junction, top, spacing)[1:]])
@@ -123,7 +123,6 @@ def build_hopper(scene: Scene, fill_top: float) -> Hopper:
         if rim_end > 0.0 and scene.rim_particle_spacing != scene.wall_particle_spacing:
             # The rim, the outlet's edge, is its own row: its own spacing, then the wall's.
             junction = rim + (top - rim) * (rim_end / incline_length)
-            rim_spacing = scene.rim_particle_spacing * scene.wall_particle_diameter
             right_incline = _row(rim, junction, rim_spacing)
             if rim_end < incline_length:
                 right_incline = np.vstack([right_incline, _row(junction, top, spacing)[1:]])
@@ -182,8 +181,8 @@ def hopper_outline(scene: Scene, height: float | None = None) -> list[np.ndarray
     """The wall surfaces the grains touch, as two polylines [k, 2] (m), for drawing.
 
     Each runs from the top of a side wall down the inclined wall (and its rim, where the rim
-    bends) to the outlet rim (the inner edge of the rim particle). ``height`` is the top of the side walls drawn (default: the
-    incline top plus a quarter of the hopper width).
+    bends) to the outlet rim (the inner edge of the rim particle). ``height`` is the top of the
+    side walls drawn (default: the incline top plus a quarter of the hopper width).
     """
     r_w = 0.5 * scene.wall_particle_diameter
     theta = math.radians(scene.wall_angle)
@@ -193,12 +192,10 @@ def hopper_outline(scene: Scene, height: float | None = None) -> list[np.ndarray
     inward = np.array([-math.sin(theta), math.cos(theta)])
     rim_centre = np.array([half_d + r_w, 0.0])
     if scene.rim_bends:  # the surface from the outlet up to where the wall takes the angle θ
-        phi = math.radians(scene.rim_angle)
-        rim_inward = np.array([-math.sin(phi), math.cos(phi)])
+        u = _direction(scene.rim_angle)
         junction = rim_centre + _bend(scene)
         # the bend's surface point: where the two offset lines cross
-        a, b = rim_centre + r_w * rim_inward, junction + r_w * inward
-        u = _direction(scene.rim_angle)
+        a, b = rim_centre + r_w * np.array([-u[1], u[0]]), junction + r_w * inward
         if junction[0] < half_w + r_w - 1e-12:
             s_cross = np.linalg.solve(np.column_stack([u, -along]), b - a)[0]
             lower = [a + s_cross * u, a]

@@ -71,6 +71,12 @@ SHAKE_PROFILES = ("smooth", "sine")
 STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
+def walls_bend_at_rim(rim_length: float, wall_angle: float, rim_angle: float) -> bool:
+    """Whether a scene's walls bend at the rim (:attr:`Scene.rim_bends`), from its parameters
+    alone: a rim exists and the wall is steeper than the rim's angle."""
+    return rim_length > 0.0 and wall_angle > rim_angle
+
+
 PRESETS: dict[str, dict[str, Any]] = {
     "none": {},
     "fast": {"integrator": "verlet", "steps_per_collision": 20.0},
@@ -267,7 +273,7 @@ class Scene:
     def rim_bends(self) -> bool:
         """Whether the walls bend at the rim: a rim exists and the wall is steeper than
         :attr:`rim_angle`."""
-        return self.rim_length > 0.0 and self.wall_angle > self.rim_angle
+        return walls_bend_at_rim(self.rim_length, self.wall_angle, self.rim_angle)
 
     @property
     def large_mass(self) -> float:
