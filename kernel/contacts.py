@@ -19,13 +19,13 @@ from numba import njit
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mbar,
+def contact_force(dx, dy, r2, inv_r, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mbar,
                   kn, kt, gamma_n, mu, xi_x, xi_y, dt, friction, history, damped):
     """Force on disk i from disk j, which overlap (|r_i − r_j| < r_i + r_j; the caller checks).
 
     Parameters
     ----------
-    dx, dy : r_i − r_j, m;  r2 = dx² + dy², m².   dvx, dvy : v_i − v_j, m/s.
+    dx, dy : r_i − r_j, m;  r2 = dx² + dy², m²;  inv_r = 1/√r2, 1/m.   dvx, dvy : v_i − v_j, m/s.
     radius_i, radius_j : m.   omega_i, omega_j : angular velocities, rad/s (counter-clockwise).
     mbar : reduced mass, kg (the grain's own mass against a wall particle).
     kn, kt : N/m.   gamma_n : 1/s.   mu : friction coefficient.
@@ -40,7 +40,6 @@ def contact_force(dx, dy, r2, dvx, dvy, radius_i, radius_j, omega_i, omega_j, mb
         −r_j n × F_t on j), the normal force magnitude fn ≥ 0, the overlap x (m) and the updated
         spring. A caller forgets the spring (ξ = 0) when a pair stops overlapping.
     """
-    inv_r = 1.0 / math.sqrt(r2)
     nx = dx * inv_r
     ny = dy * inv_r
     overlap = radius_i + radius_j - r2 * inv_r

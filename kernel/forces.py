@@ -6,6 +6,8 @@ goes; :func:`refresh_work` fills it afresh after a list rebuild reordered the gr
 contact law itself is :func:`kernel.contacts.contact_force`.
 """
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -52,7 +54,7 @@ def refresh_work(grains, pairs, prm, ist, work):
     (grain i) of every grain–grain and grain–wall list entry."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
-    kin, pair_i, wpair_i, touching = work
+    kin, pair_i, wpair_i = work[0], work[1], work[2]
     inv_dt = 1.0 / prm[L.P_DT]
     for i in range(ist[L.S_N]):
         store_kinematics(x, phi, inv_dt, kin, i)
@@ -71,14 +73,16 @@ def new_work(grains, pairs, prm, ist):
     x = grains[0]
     pair_j = pairs[1]
     work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
-            np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32))
+            np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32),
+            np.empty(pair_j.shape[0]))
     refresh_work(grains, pairs, prm, ist, work)
     return work
 
 
 @njit(cache=True, inline="always")
-def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_load, kn, kt,
-                    gamma_n, mu, dt, limit, worst, status, friction, history, damped, fields):
+def _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force, torque,
+                    normal_load, kn, kt, gamma_n, mu, dt, limit, worst, status, friction, history,
+                    damped, fields):
     """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`)."""
     for q in range(n_touching):
         k = touching[q, 0]
@@ -92,7 +96,7 @@ def _touching_pairs(kin, touching, n_touching, pair_xi, force, torque, normal_lo
         rj = kin[b + L.K_RADIUS]
         sx, sy = _spring(pair_xi, k, history)
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, dx * dx + dy * dy, kin[a + L.K_VX] - kin[b + L.K_VX],
+            dx, dy, dx * dx + dy * dy, inv_distance[q], kin[a + L.K_VX] - kin[b + L.K_VX],
             kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
             1.0 / (kin[a + L.K_INV_MASS] + kin[b + L.K_INV_MASS]),
             kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
@@ -128,7 +132,7 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     _, pair_j, pair_xi, _, wpair_j, wpair_xi = pairs
     wall_base = walls[0]
     force, torque, normal_load = scratch
-    kin, pair_i, wpair_i, touching = work
+    kin, pair_i, wpair_i, touching, inv_distance = work
     n = ist[L.S_N]
     dt = prm[L.P_DT]
     kn = prm[L.P_KN]
@@ -167,26 +171,34 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
         dx = kin[a + L.K_X] - kin[b + L.K_X]
         dy = kin[a + L.K_Y] - kin[b + L.K_Y]
         reach = kin[a + L.K_RADIUS] + kin[b + L.K_RADIUS]
-        touches = dx * dx + dy * dy < reach * reach
+        r2 = dx * dx + dy * dy
+        touches = r2 < reach * reach
         touching[n_touching, 0] = k
         touching[n_touching, 1] = i
         touching[n_touching, 2] = j
+        inv_distance[n_touching] = r2
         n_touching += touches
         if history:
             keep = 1.0 if touches else 0.0
             pair_xi[k, 0] *= keep
             pair_xi[k, 1] *= keep
 
+    # 1/|r_i − r_j| of the touching pairs in a pass of its own: it vectorizes, and it takes
+    # the square root and the division, the longest latency of a contact, off the force loop's
+    # critical path.
+    for q in range(n_touching):
+        inv_distance[q] = 1.0 / math.sqrt(inv_distance[q])
+
     if friction and history and damped and not fields:
         # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
         # flags as constants, which the compiler folds away: 3 % of a step.
-        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
-                                        normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
-                                        status, True, True, True, False)
+        worst, status = _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force,
+                                        torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
+                                        worst, status, True, True, True, False)
     else:
-        worst, status = _touching_pairs(kin, touching, n_touching, pair_xi, force, torque,
-                                        normal_load, kn, kt, gamma_n, mu, dt, limit, worst,
-                                        status, friction, history, damped, fields)
+        worst, status = _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force,
+                                        torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
+                                        worst, status, friction, history, damped, fields)
 
     # Few grains touch a wall: one pass, with the branch.
     for k in range(ist[L.S_N_WPAIRS]):
@@ -208,7 +220,7 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
         rim = on_rim(wall_base[w, 0], wall_base[w, 1], rim_x, rim_length, r_w)
         mu_c = mu_rim if rim else mu_w
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, r2, kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
+            dx, dy, r2, 1.0 / math.sqrt(r2), kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
             ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],
             kn, kt, gamma_w, mu_c, sx, sy, dt, wall_friction, history, wall_damped)
         if history:
