@@ -54,7 +54,7 @@ def refresh_work(grains, pairs, prm, ist, work):
     (grain i) of every grain–grain and grain–wall list entry."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
-    kin, pair_i, wpair_i = work[0], work[1], work[2]
+    kin, pair_i, wpair_i, pair_mbar = work[0], work[1], work[2], work[5]
     inv_dt = 1.0 / prm[L.P_DT]
     for i in range(ist[L.S_N]):
         store_kinematics(x, phi, inv_dt, kin, i)
@@ -62,6 +62,7 @@ def refresh_work(grains, pairs, prm, ist, work):
         kin[i * L.KIN_ROW + L.K_INV_MASS] = inv_mass[i]
         for k in range(pair_start[i], pair_start[i + 1]):
             pair_i[k] = i
+            pair_mbar[k] = 1.0 / (inv_mass[i] + inv_mass[pair_j[k]])
         for k in range(wpair_start[i], wpair_start[i + 1]):
             wpair_i[k] = i
 
@@ -74,13 +75,13 @@ def new_work(grains, pairs, prm, ist):
     pair_j = pairs[1]
     work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
             np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32),
-            np.empty(pair_j.shape[0]))
+            np.empty(pair_j.shape[0]), np.empty(pair_j.shape[0]))
     refresh_work(grains, pairs, prm, ist, work)
     return work
 
 
 @njit(cache=True, inline="always")
-def _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force, torque,
+def _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force, torque,
                     normal_load, kn, kt, gamma_n, mu, dt, limit, worst, status, friction, history,
                     damped, fields):
     """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`)."""
@@ -98,8 +99,7 @@ def _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force, tor
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
             dx, dy, dx * dx + dy * dy, inv_distance[q], kin[a + L.K_VX] - kin[b + L.K_VX],
             kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
-            1.0 / (kin[a + L.K_INV_MASS] + kin[b + L.K_INV_MASS]),
-            kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
+            pair_mbar[k], kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
         if history:
             pair_xi[k, 0], pair_xi[k, 1] = sx, sy
         force[i, 0] += fx
@@ -132,7 +132,7 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     _, pair_j, pair_xi, _, wpair_j, wpair_xi = pairs
     wall_base = walls[0]
     force, torque, normal_load = scratch
-    kin, pair_i, wpair_i, touching, inv_distance = work
+    kin, pair_i, wpair_i, touching, inv_distance, pair_mbar = work
     n = ist[L.S_N]
     dt = prm[L.P_DT]
     kn = prm[L.P_KN]
@@ -192,11 +192,11 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     if friction and history and damped and not fields:
         # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
         # flags as constants, which the compiler folds away: 3 % of a step.
-        worst, status = _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force,
+        worst, status = _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force,
                                         torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
                                         worst, status, True, True, True, False)
     else:
-        worst, status = _touching_pairs(kin, touching, inv_distance, n_touching, pair_xi, force,
+        worst, status = _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force,
                                         torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
                                         worst, status, friction, history, damped, fields)
 
