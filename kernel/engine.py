@@ -60,6 +60,84 @@ def _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y):
     return lo_x, hi_x, lo_y, hi_y
 
 
+@njit(cache=True, inline="always")
+def _correct(grains, scratch, exit_time, field_acc, kin, n, t, step_constants, fuse, gear, lid,
+             monitor, fields):
+    """Correct every live grain with its complete force and torque and (when fusing) predict
+    it for the next step, parking the grains that fell through the exit line. Returns the
+    status (RUNNING, ERR_NONFINITE or ERR_ESCAPE) and the tallies: the monitor's three counts,
+    the live grains and the next step's displacement box (lo_x, hi_x, lo_y, hi_y)."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    force, torque, normal_load = scratch
+    (inv_dt, half_dt2, gravity, disp_x, disp_y, wall_vy, half_outlet, region_depth, fall_speed,
+     arch_height, exit_y, side_x, top_y, fcell_inv, fx_lo, fy_lo, fnx, fny) = step_constants
+    region_count = 0
+    above_count = 0
+    in_hopper = 0
+    n_alive = 0
+    next_lo_x = math.inf
+    next_hi_x = -math.inf
+    next_lo_y = math.inf
+    next_hi_y = -math.inf
+    tallies = (0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0)
+    for i in range(n):
+        if not alive[i]:
+            continue
+        ax = force[i, 0] * inv_mass[i]
+        ay = force[i, 1] * inv_mass[i] - gravity
+        alpha = torque[i] * inv_inertia[i]
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        torque[i] = 0.0
+        # Correct this step and, when fusing, predict the next; (px, py) is the corrected
+        # position, (sx, sy) and spin the corrected Δt·v and Δt·ω.
+        if fuse and gear:
+            # One pass over the derivatives, the corrected values held in registers.
+            px, py, sx, sy, spin = gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2)
+        else:
+            if gear:
+                gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
+            else:
+                verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
+            px, py, sx, sy, spin = x[i, 0, 0], x[i, 0, 1], x[i, 1, 0], x[i, 1, 1], phi[i, 1]
+            if fuse:  # Verlet
+                verlet_predict(x, phi, i)
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(spin)):
+            return L.ERR_NONFINITE, tallies
+        qx = px - disp_x
+        qy = py - disp_y
+        if abs(qx) > side_x or qy > top_y:
+            return L.ERR_ESCAPE, tallies
+        if not lid and qy < exit_y:
+            exit_time[grain_id[i]] = t
+            alive[i] = 0
+            for k in range(5):
+                x[i, k, 0] = 0.0
+                x[i, k, 1] = 0.0
+                phi[i, k] = 0.0
+            x[i, 0, 0] = PARK_X + grain_id[i]
+            store_kinematics(x, phi, inv_dt, kin, i)
+            continue
+        n_alive += 1
+        if monitor:
+            region_count, above_count, in_hopper = count_monitor_regions(
+                qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed,
+                arch_height, region_count, above_count, in_hopper)
+        if fields:
+            accumulate_fields(field_acc, qx, qy, sx * inv_dt, sy * inv_dt,
+                              normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo, fcell_inv,
+                              fnx, fny)
+        if fuse:
+            store_kinematics(x, phi, inv_dt, kin, i)
+            next_lo_x, next_hi_x, next_lo_y, next_hi_y = _grow_box(
+                x, x_build, i, next_lo_x, next_hi_x, next_lo_y, next_hi_y)
+
+    tallies = (region_count, above_count, in_hopper, n_alive, next_lo_x, next_hi_x, next_lo_y,
+               next_hi_y)
+    return L.RUNNING, tallies
+
+
+
 @njit(cache=True, error_model="numpy")
 def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop):
     """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code."""
@@ -152,69 +230,26 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         if status != L.RUNNING:
             return status
 
-        region_count = 0
-        above_count = 0
-        in_hopper = 0
-        n_alive = 0
-        next_lo_x = math.inf
-        next_hi_x = -math.inf
-        next_lo_y = math.inf
-        next_hi_y = -math.inf
         disp_x = fs[L.F_DISP_X]
         disp_y = fs[L.F_DISP_Y]
         wall_vy = fs[L.F_WVEL_Y]
-        for i in range(n):
-            if not alive[i]:
-                continue
-            ax = force[i, 0] * inv_mass[i]
-            ay = force[i, 1] * inv_mass[i] - gravity
-            alpha = torque[i] * inv_inertia[i]
-            force[i, 0] = 0.0
-            force[i, 1] = 0.0
-            torque[i] = 0.0
-            # Correct this step and, when fusing, predict the next; (px, py) is the corrected
-            # position, (sx, sy) and spin the corrected Δt·v and Δt·ω.
-            if fuse and gear:
-                # One pass over the derivatives, the corrected values held in registers.
-                px, py, sx, sy, spin = gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2)
-            else:
-                if gear:
-                    gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
-                else:
-                    verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
-                px, py, sx, sy, spin = x[i, 0, 0], x[i, 0, 1], x[i, 1, 0], x[i, 1, 1], phi[i, 1]
-                if fuse:  # Verlet
-                    verlet_predict(x, phi, i)
-            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(spin)):
-                return L.ERR_NONFINITE
-            qx = px - disp_x
-            qy = py - disp_y
-            if abs(qx) > side_x or qy > top_y:
-                return L.ERR_ESCAPE
-            if not lid and qy < exit_y:
-                exit_time[grain_id[i]] = t
-                alive[i] = 0
-                for k in range(5):
-                    x[i, k, 0] = 0.0
-                    x[i, k, 1] = 0.0
-                    phi[i, k] = 0.0
-                x[i, 0, 0] = PARK_X + grain_id[i]
-                store_kinematics(x, phi, inv_dt, kin, i)
-                continue
-            n_alive += 1
-            if monitor:
-                region_count, above_count, in_hopper = count_monitor_regions(
-                    qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed,
-                    arch_height, region_count, above_count, in_hopper)
-            if fields:
-                accumulate_fields(field_acc, qx, qy, sx * inv_dt, sy * inv_dt,
-                                  normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo, fcell_inv,
-                                  fnx, fny)
-            if fuse:
-                store_kinematics(x, phi, inv_dt, kin, i)
-                next_lo_x, next_hi_x, next_lo_y, next_hi_y = _grow_box(
-                    x, x_build, i, next_lo_x, next_hi_x, next_lo_y, next_hi_y)
-
+        step_constants = (inv_dt, half_dt2, gravity, disp_x, disp_y, wall_vy, half_outlet,
+                          region_depth, fall_speed, arch_height, exit_y, side_x, top_y, fcell_inv,
+                          fx_lo, fy_lo, fnx, fny)
+        if fuse and gear and monitor and not lid and not fields:
+            # The usual step (Gear, fused, monitored) gets a copy of the loop with these flags
+            # as constants, which the compiler folds away.
+            status, tallies = _correct(
+                grains, scratch, exit_time, field_acc, kin, n, t, step_constants, True, True, False, True, False)
+        else:
+            status, tallies = _correct(
+                grains, scratch, exit_time, field_acc, kin, n, t, step_constants, fuse, gear, lid, monitor, fields)
+        if status != L.RUNNING:
+            return status
+        region_count, above_count, in_hopper, n_alive = tallies[0], tallies[1], tallies[2], \
+            tallies[3]
+        next_lo_x, next_hi_x, next_lo_y, next_hi_y = tallies[4], tallies[5], tallies[6], \
+            tallies[7]
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
         if fuse:
