@@ -39,7 +39,16 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
 
 @njit(cache=True, error_model="numpy")
 def _permute_rows(a, perm, n):
-    a[:n] = a[perm[:n]]
+    """Rows 0..n−1 of ``a`` become its rows perm[0..n−1] (a contiguous array of any rank):
+    one copy of the old rows, then a plain loop; fancy indexing of a multidimensional array
+    took a quarter of a rebuild."""
+    rows = a.reshape(a.shape[0], -1)
+    old = rows[: perm.shape[0]].copy()
+    width = rows.shape[1]
+    for r in range(n):
+        source = perm[r]
+        for c in range(width):
+            rows[r, c] = old[source, c]
 
 
 @njit(cache=True, error_model="numpy")
