@@ -74,21 +74,21 @@ def new_work(grains, pairs, prm, ist):
     x = grains[0]
     pair_j = pairs[1]
     work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
-            np.empty(pairs[4].shape[0], np.uint32), np.empty((pair_j.shape[0], 3), np.uint32),
+            np.empty(pairs[4].shape[0], np.uint32), np.empty(pair_j.shape[0], np.uint32),
             np.empty(pair_j.shape[0]), np.empty(pair_j.shape[0]))
     refresh_work(grains, pairs, prm, ist, work)
     return work
 
 
 @njit(cache=True, inline="always")
-def _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force, torque,
+def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force, torque,
                     normal_load, kn, kt, gamma_n, mu, dt, limit, worst, status, friction, history,
                     damped, fields):
     """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`)."""
     for q in range(n_touching):
-        k = touching[q, 0]
-        i = touching[q, 1]
-        j = touching[q, 2]
+        k = touching[q]
+        i = pair_i[k]
+        j = pair_j[k]
         a = i * L.KIN_ROW
         b = j * L.KIN_ROW
         dx = kin[a + L.K_X] - kin[b + L.K_X]
@@ -173,9 +173,7 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
         reach = kin[a + L.K_RADIUS] + kin[b + L.K_RADIUS]
         r2 = dx * dx + dy * dy
         touches = r2 < reach * reach
-        touching[n_touching, 0] = k
-        touching[n_touching, 1] = i
-        touching[n_touching, 2] = j
+        touching[n_touching] = k
         inv_distance[n_touching] = r2
         n_touching += touches
         if history:
@@ -192,11 +190,11 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     if friction and history and damped and not fields:
         # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
         # flags as constants, which the compiler folds away: 3 % of a step.
-        worst, status = _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force,
+        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force,
                                         torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
                                         worst, status, True, True, True, False)
     else:
-        worst, status = _touching_pairs(kin, touching, inv_distance, pair_mbar, n_touching, pair_xi, force,
+        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force,
                                         torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
                                         worst, status, friction, history, damped, fields)
 
