@@ -25,7 +25,9 @@ def contact_force(dx, dy, r2, inv_r, dvx, dvy, radius_i, radius_j, omega_i, omeg
 
     Parameters
     ----------
-    dx, dy : r_i − r_j, m;  r2 = dx² + dy², m²;  inv_r = 1/√r2, 1/m.   dvx, dvy : v_i − v_j, m/s.
+    dx, dy : r_i − r_j, m;  r2 = dx² + dy², m²;  inv_r = 1/√r2, 1/m (the caller's: the force
+        loop computes it for all touching pairs in a vectorized pass).
+    dvx, dvy : v_i − v_j, m/s.
     radius_i, radius_j : m.   omega_i, omega_j : angular velocities, rad/s (counter-clockwise).
     mbar : reduced mass, kg (the grain's own mass against a wall particle).
     kn, kt : N/m.   gamma_n : 1/s.   mu : friction coefficient.

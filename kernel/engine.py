@@ -20,8 +20,12 @@ compact, flat kinematics array (one cache line a grain, offsets by shifts) that 
 fills as it goes; it makes flat passes over the pair list instead of nesting a loop over each
 grain's partners (whose exits, like the touch test, the processor mispredicts); indices loaded
 from lists are unsigned, because Numba guards every access through a signed index it cannot
-prove non-negative with a compare-and-add for Python's negative indexing; and the lists are
-rebuilt on a tighter (and still safe) displacement test than the usual one.
+prove non-negative with a compare-and-add for Python's negative indexing; the lists are
+rebuilt on a tighter (and still safe) displacement test than the usual one; and what would
+lengthen a contact's chain of dependent operations is taken off it (the square root and the
+division of 1/|r| in a vectorized pass, reduced masses once per rebuild). The step is bound by
+latency and instruction count, not by memory: a step of the default scene touches ~2.8 MB, but
+running its passes in cache-sized blocks gained nothing (BENCHMARKS.md).
 """
 
 import math
@@ -79,7 +83,7 @@ def _correct(grains, scratch, exit_time, field_acc, kin, n, t, step_constants, f
     next_hi_x = -math.inf
     next_lo_y = math.inf
     next_hi_y = -math.inf
-    tallies = (0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0)
+    tallies = (0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0)  # returned with an error; never read then
     for i in range(n):
         if not alive[i]:
             continue
@@ -135,7 +139,6 @@ def _correct(grains, scratch, exit_time, field_acc, kin, n, t, step_constants, f
     tallies = (region_count, above_count, in_hopper, n_alive, next_lo_x, next_hi_x, next_lo_y,
                next_hi_y)
     return L.RUNNING, tallies
-
 
 
 @njit(cache=True, error_model="numpy")
@@ -237,13 +240,13 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                           region_depth, fall_speed, arch_height, exit_y, side_x, top_y, fcell_inv,
                           fx_lo, fy_lo, fnx, fny)
         if fuse and gear and monitor and not lid and not fields:
-            # The usual step (Gear, fused, monitored) gets a copy of the loop with these flags
-            # as constants, which the compiler folds away.
-            status, tallies = _correct(
-                grains, scratch, exit_time, field_acc, kin, n, t, step_constants, True, True, False, True, False)
+            # The usual step (Gear, fused, monitored, no fields) gets a copy of the loop with
+            # these flags as constants, which the compiler folds away: 1.7 % of a step.
+            status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
+                                       step_constants, True, True, False, True, False)
         else:
-            status, tallies = _correct(
-                grains, scratch, exit_time, field_acc, kin, n, t, step_constants, fuse, gear, lid, monitor, fields)
+            status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
+                                       step_constants, fuse, gear, lid, monitor, fields)
         if status != L.RUNNING:
             return status
         region_count, above_count, in_hopper, n_alive = tallies[0], tallies[1], tallies[2], \

@@ -50,8 +50,11 @@ def _spring(xi, k, history):
 @njit(cache=True, error_model="numpy")
 def refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
-    every grain's kinematics row, with its radius (m) and inverse mass (1/kg), and the row
-    (grain i) of every grain–grain and grain–wall list entry."""
+    every grain's kinematics row, with its radius (m) and inverse mass (1/kg), the row (grain i)
+    of every grain–grain and grain–wall list entry and the reduced mass (kg) of every
+    grain–grain entry. The reduced mass is a division a touching pair used to repeat at every
+    step; once per rebuild it is the same number (the same operands), and the force loop is
+    1.6 % faster (BENCHMARKS.md)."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
     kin, pair_i, wpair_i, pair_mbar = work[0], work[1], work[2], work[5]
@@ -69,8 +72,10 @@ def refresh_work(grains, pairs, prm, ist, work):
 
 @njit(cache=True, error_model="numpy")
 def new_work(grains, pairs, prm, ist):
-    """Allocate and fill the derived work arrays of one :func:`kernel.engine.advance` call.
-    They are never saved: a checkpoint holds the state they are computed from."""
+    """Allocate and fill the derived work arrays of one :func:`kernel.engine.advance` call:
+    the kinematics rows, the row of each grain–grain and grain–wall entry, the touching list
+    (list entries), the touching pairs' r² (m², then 1/r, 1/m) and the reduced masses. They are
+    never saved: a checkpoint holds the state they are computed from."""
     x = grains[0]
     pair_j = pairs[1]
     work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
@@ -81,10 +86,12 @@ def new_work(grains, pairs, prm, ist):
 
 
 @njit(cache=True, inline="always")
-def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force, torque,
-                    normal_load, kn, kt, gamma_n, mu, dt, limit, worst, status, friction, history,
-                    damped, fields):
-    """Forces of the touching grain–grain pairs (the second pass of :func:`add_contact_forces`)."""
+def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi,
+                    force, torque, normal_load, kn, kt, gamma_n, mu, dt, limit, worst, status,
+                    friction, history, damped, fields):
+    """Forces of the touching grain–grain pairs (the last pass of :func:`add_contact_forces`):
+    ``touching[q]`` is the list entry of touching pair q and ``inv_distance[q]`` its 1/|r_i − r_j|
+    (1/m); ``pair_mbar`` holds the reduced mass (kg) of every list entry."""
     for q in range(n_touching):
         k = touching[q]
         i = pair_i[k]
@@ -122,11 +129,12 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     ``work``, to ``force`` and ``torque`` (zero on entry: the corrector zeroes each grain's
     after reading it). Returns RUNNING or ERR_OVERLAP.
 
-    Two flat passes over the pair list rather than a loop over grains with a loop over their
+    Flat passes over the pair list rather than a loop over grains with a loop over their
     partners: the first picks out the pairs that touch (branch-free, and forgets the springs of
-    those that do not), the second computes only those. Both the partner-loop exits and the
-    touch test (a third of the listed pairs do not touch) were branches the processor could not
-    predict; without them a step of the default scene took 55 instead of 67 ns a grain.
+    those that do not), the second finds their 1/|r| (vectorized), the third computes only
+    those pairs. Both the partner-loop exits and the touch test (a third of the listed pairs do
+    not touch) were branches the processor could not predict; without them a step of the
+    default scene took 55 instead of 67 ns a grain.
     """
     mass = grains[3]
     _, pair_j, pair_xi, _, wpair_j, wpair_xi = pairs
@@ -181,22 +189,24 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
             pair_xi[k, 0] *= keep
             pair_xi[k, 1] *= keep
 
-    # 1/|r_i − r_j| of the touching pairs in a pass of its own: it vectorizes, and it takes
-    # the square root and the division, the longest latency of a contact, off the force loop's
-    # critical path.
+    # 1/|r_i − r_j| of the touching pairs in a pass of its own. The square root and the division
+    # were the head of a contact's chain of dependent operations, about 30 of its cycles; here
+    # they run four at a time (the loop vectorizes) and off that chain: 6 % of a step.
     for q in range(n_touching):
         inv_distance[q] = 1.0 / math.sqrt(inv_distance[q])
 
     if friction and history and damped and not fields:
         # The usual scene (static friction, e < 1, no fields) gets a copy of the loop with these
         # flags as constants, which the compiler folds away: 3 % of a step.
-        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force,
-                                        torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
-                                        worst, status, True, True, True, False)
+        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar,
+                                        n_touching, pair_xi, force, torque, normal_load, kn, kt,
+                                        gamma_n, mu, dt, limit, worst, status, True, True, True,
+                                        False)
     else:
-        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_touching, pair_xi, force,
-                                        torque, normal_load, kn, kt, gamma_n, mu, dt, limit,
-                                        worst, status, friction, history, damped, fields)
+        worst, status = _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar,
+                                        n_touching, pair_xi, force, torque, normal_load, kn, kt,
+                                        gamma_n, mu, dt, limit, worst, status, friction, history,
+                                        damped, fields)
 
     # Few grains touch a wall: one pass, with the branch.
     for k in range(ist[L.S_N_WPAIRS]):
