@@ -239,11 +239,16 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         step_constants = (inv_dt, half_dt2, gravity, disp_x, disp_y, wall_vy, half_outlet,
                           region_depth, fall_speed, arch_height, exit_y, side_x, top_y, fcell_inv,
                           fx_lo, fy_lo, fnx, fny)
-        if fuse and gear and monitor and not lid and not fields:
-            # The usual step (Gear, fused, monitored, no fields) gets a copy of the loop with
-            # these flags as constants, which the compiler folds away: 1.7 % of a step.
-            status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
-                                       step_constants, True, True, False, True, False)
+        if fuse and monitor and not lid and not fields:
+            # The usual steps (fused, monitored, no fields) get copies of the loop with these
+            # flags as constants, which the compiler folds away: 1.7 % of a step. One copy per
+            # integrator, so that the fast preset (Verlet) gains it too.
+            if gear:
+                status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
+                                           step_constants, True, True, False, True, False)
+            else:
+                status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
+                                           step_constants, True, False, False, True, False)
         else:
             status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
                                        step_constants, fuse, gear, lid, monitor, fields)
