@@ -50,7 +50,7 @@ def _spring(xi, k, history):
 @njit(cache=True, error_model="numpy")
 def refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
-    every grain's kinematics row, with its radius (m) and inverse mass (1/kg), the row (grain i)
+    every grain's kinematics row, with its radius (m), the row (grain i)
     of every grain–grain and grain–wall list entry and the reduced mass (kg) of every
     grain–grain entry. The reduced mass is a division a touching pair used to repeat at every
     step; once per rebuild it is the same number (the same operands), and the force loop is
@@ -62,7 +62,6 @@ def refresh_work(grains, pairs, prm, ist, work):
     for i in range(ist[L.S_N]):
         store_kinematics(x, phi, inv_dt, kin, i)
         kin[i * L.KIN_ROW + L.K_RADIUS] = radius[i]
-        kin[i * L.KIN_ROW + L.K_INV_MASS] = inv_mass[i]
         for k in range(pair_start[i], pair_start[i + 1]):
             pair_i[k] = i
             pair_mbar[k] = 1.0 / (inv_mass[i] + inv_mass[pair_j[k]])

@@ -137,5 +137,4 @@ K_VX = 2      # velocity, m/s
 K_VY = 3
 K_OMEGA = 4   # angular velocity, rad/s
 K_RADIUS = 5  # m
-K_INV_MASS = 6  # 1/kg
-KIN_ROW = 8
+KIN_ROW = 8   # two slots spare: a row stays one cache line
