@@ -254,10 +254,8 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
                                        step_constants, fuse, gear, lid, monitor, fields)
         if status != L.RUNNING:
             return status
-        region_count, above_count, in_hopper, n_alive = tallies[0], tallies[1], tallies[2], \
-            tallies[3]
-        next_lo_x, next_hi_x, next_lo_y, next_hi_y = tallies[4], tallies[5], tallies[6], \
-            tallies[7]
+        (region_count, above_count, in_hopper, n_alive, next_lo_x, next_hi_x, next_lo_y,
+         next_hi_y) = tallies
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
         if fuse:

@@ -50,9 +50,8 @@ def _spring(xi, k, history):
 @njit(cache=True, error_model="numpy")
 def refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
-    every grain's kinematics row, with its radius (m), the row (grain i)
-    of every grain–grain and grain–wall list entry and the reduced mass (kg) of every
-    grain–grain entry. The reduced mass is a division a touching pair used to repeat at every
+    every grain's kinematics row, with its radius (m), the row (grain i) of every grain–grain
+    and grain–wall list entry and the reduced mass (kg) of every grain–grain entry. The reduced mass is a division a touching pair used to repeat at every
     step; once per rebuild it is the same number (the same operands), and the force loop is
     1.6 % faster (BENCHMARKS.md)."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains

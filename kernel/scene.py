@@ -71,6 +71,7 @@ SHAKE_PROFILES = ("smooth", "sine")
 STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
+
 def walls_bend_at_rim(rim_length: float, wall_angle: float, rim_angle: float) -> bool:
     """Whether a scene's walls bend at the rim (:attr:`Scene.rim_bends`), from its parameters
     alone: a rim exists and the wall is steeper than the rim's angle."""
