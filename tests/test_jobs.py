@@ -37,7 +37,10 @@ pytestmark = pytest.mark.mpi
 
 ROOT = Path(__file__).resolve().parent.parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
-KILL_WAIT = 3.0  # seconds between SIGTERM and SIGKILL at the walltime (Slurm's KillWait)
+KILL_WAIT = 10.0
+"""Seconds between SIGTERM and SIGKILL at the walltime: PBS's default kill_delay (Slurm's
+KillWait defaults to 30). A job that exits sooner ends sooner; 3 s let a loaded machine's
+SIGKILL land while the script was still reporting how the campaign ended."""
 
 # Short: 60 grains jamming ~20 times in a narrow outlet until max_time: ~1.5 s per
 # realization at max_time = 6 s. Long (LONG): 250 grains that jam and are shaken loose until
