@@ -15,9 +15,10 @@ finished states into a result and errors into :class:`kernel.realization.KernelE
 "grow a log" request is made at the start of a step, before the state changes, so the caller
 can enlarge the array and call again without breaking bit-identity.
 
-What makes it fast (measured one change at a time, BENCHMARKS.md): the force loop reads a
-compact, flat kinematics array (one cache line a grain, offsets by shifts) that the corrector
-fills as it goes; it makes flat passes over the pair list instead of nesting a loop over each
+What makes it fast (measured one change at a time, BENCHMARKS.md): the grains are corrected
+(and predicted, and checked, and counted for the monitor) in one loop that LLVM vectorizes,
+over struct-of-arrays copies of their derivatives, with no branch in it; the force loop reads a
+compact, flat kinematics array (one cache line a grain, offsets by shifts); it makes flat passes over the pair list instead of nesting a loop over each
 grain's partners (whose exits, like the touch test, the processor mispredicts); indices loaded
 from lists are unsigned, because Numba guards every access through a signed index it cannot
 prove non-negative with a compare-and-add for Python's negative indexing; the lists are
@@ -34,7 +35,7 @@ from numba import njit
 
 from . import layout as L
 from .forces import add_contact_forces, new_work, refresh_work, store_kinematics
-from .integrators import (gear_correct, gear_correct_predict, gear_predict, verlet_correct,
+from .integrators import (gear_grain, gear_predict, load_rows, new_rows, store_rows, verlet_grain,
                           verlet_predict)
 from .monitor import (accumulate_fields, censor_final_flow, close_field_window,
                       count_monitor_regions, jam_monitor)
@@ -47,12 +48,12 @@ stale list entries can never overlap; they are dropped at the next list rebuild.
 
 
 @njit(cache=True, inline="always")
-def _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y):
+def _grow_box(lin, x_build, i, lo_x, hi_x, lo_y, hi_y):
     """Extend the bounding box [lo, hi] of the displacements since the list build (m) by grain
     i's. Branches, not min/max: once the first grains (sorted bottom up) have set the box they
     are rarely taken, and predicted."""
-    ddx = x[i, 0, 0] - x_build[i, 0]
-    ddy = x[i, 0, 1] - x_build[i, 1]
+    ddx = lin[0, i] - x_build[i, 0]
+    ddy = lin[1, i] - x_build[i, 1]
     if ddx < lo_x:
         lo_x = ddx
     if ddx > hi_x:
@@ -65,54 +66,155 @@ def _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y):
 
 
 @njit(cache=True, inline="always")
-def _correct(grains, scratch, exit_time, field_acc, kin, n, t, step_constants, fuse, gear, lid,
-             monitor, fields):
-    """Correct every live grain with its complete force and torque and (when fusing) predict
-    it for the next step, parking the grains that fell through the exit line. Returns the
-    status (RUNNING, ERR_NONFINITE or ERR_ESCAPE) and the tallies: the monitor's three counts,
-    the live grains and the next step's displacement box (lo_x, hi_x, lo_y, hi_y)."""
-    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
-    force, torque, normal_load = scratch
-    (inv_dt, half_dt2, gravity, disp_x, disp_y, wall_vy, half_outlet, region_depth, fall_speed,
-     arch_height, exit_y, side_x, top_y, fcell_inv, fx_lo, fy_lo, fnx, fny) = step_constants
+def _store_row_kinematics(rows, inv_dt, kin, i):
+    """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) from its
+    (predicted) rows into its row of the compact kinematics array."""
+    lin, ang = rows[0], rows[1]
+    a = i * L.KIN_ROW
+    kin[a + L.K_X] = lin[0, i]
+    kin[a + L.K_Y] = lin[1, i]
+    kin[a + L.K_VX] = lin[2, i] * inv_dt
+    kin[a + L.K_VY] = lin[3, i] * inv_dt
+    kin[a + L.K_OMEGA] = ang[0, i] * inv_dt
+
+
+@njit(cache=True, inline="always")
+def _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt):
+    """Kinematics rows of the live grains, just predicted, and the box of their displacements
+    since the list build (lo_x, hi_x, lo_y, hi_y)."""
+    lo_x = math.inf
+    hi_x = -math.inf
+    lo_y = math.inf
+    hi_y = -math.inf
+    for i in range(n):
+        if alive[i]:
+            _store_row_kinematics(rows, inv_dt, kin, i)
+            lo_x, hi_x, lo_y, hi_y = _grow_box(rows[0], x_build, i, lo_x, hi_x, lo_y, hi_y)
+    return lo_x, hi_x, lo_y, hi_y
+
+
+@njit(cache=True, inline="always")
+def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+                        survey_constants, gear, predict):
+    """Correct every grain with its force and torque (zeroed after) and, when ``predict``,
+    predict it for the next step, storing its corrected state in ``rows[2]``; and tally the
+    live grains' corrected states on the way: how many are not finite or out of the box, how
+    many fell through the exit line (and the first and last of their rows, for
+    :func:`_park_exits`), how many stay, how many of those are in the hopper (y ≥ 0), and the
+    monitor's counts (:func:`kernel.monitor.count_monitor_regions`).
+
+    One loop over all grains with no branch, which LLVM vectorizes four grains an instruction:
+    the grains that left are corrected too (their rows are never read) and masked out of the
+    tallies. The forces are read through a flat view and zeroed after the loop: through
+    force[i, d], whose row stride is known only at run time, LLVM vectorizes for a stride of
+    one float, and the check of that fails at run time and sends every step down the scalar
+    loop; zeroed in the loop, the two stores of a row are merged into a call to memset, which
+    stops the vectorizer."""
+    corrected = rows[2]
+    force, torque = scratch[0], scratch[1]
+    (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth, fall_speed, arch_height,
+     exit_line, side_x, top_y) = survey_constants
+    per_axis = force.reshape(-1)
+    faults = 0
+    exits = 0
+    first_exit = n
+    last_exit = -1
+    staying = 0
+    in_hopper = 0
     region_count = 0
     above_count = 0
-    in_hopper = 0
-    n_alive = 0
-    next_lo_x = math.inf
-    next_hi_x = -math.inf
-    next_lo_y = math.inf
-    next_hi_y = -math.inf
-    tallies = (0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0)  # returned with an error; never read then
+    for i in range(n):
+        ax = per_axis[2 * i] * inv_mass[i]
+        ay = per_axis[2 * i + 1] * inv_mass[i] - gravity
+        alpha = torque[i] * inv_inertia[i]
+        if gear:
+            px, py, sx, sy, spin = gear_grain(rows, i, ax, ay, alpha, half_dt2, predict)
+        else:
+            px, py, sx, sy, spin = verlet_grain(rows, i, ax, ay, alpha, half_dt2, predict)
+        corrected[L.C_X, i] = px
+        corrected[L.C_Y, i] = py
+        corrected[L.C_VX, i] = sx
+        corrected[L.C_VY, i] = sy
+        corrected[L.C_SPIN, i] = spin
+
+        live = alive[i] != 0
+        qx = px - disp_x
+        qy = py - disp_y
+        # NaN fails every comparison, so a non-finite coordinate fails one of these.
+        sound = (abs(qx) <= side_x) & (qy <= top_y) & (qy > -math.inf) & (abs(spin) < math.inf)
+        faults += live & ~sound
+        exiting = live & (qy < exit_line)
+        exits += exiting
+        first_exit = min(first_exit, i if exiting else n)
+        last_exit = max(last_exit, i if exiting else -1)
+        stays = live & ~exiting
+        staying += stays
+        region_count, above_count, in_hopper = count_monitor_regions(
+            qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed, arch_height,
+            region_count, above_count, in_hopper, stays)
+    force[:n] = 0.0
+    torque[:n] = 0.0
+    return (faults, exits, first_exit, last_exit, staying, in_hopper, region_count,
+            above_count)
+
+
+@njit(cache=True, error_model="numpy")
+def _gear_fused(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+                survey_constants):
+    """:func:`_correct_and_survey` for Gear, predicting the next step."""
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
+                               half_dt2, survey_constants, True, True)
+
+
+@njit(cache=True, error_model="numpy")
+def _gear_last(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+               survey_constants):
+    """:func:`_correct_and_survey` for Gear, without predicting."""
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
+                               half_dt2, survey_constants, True, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _verlet_fused(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+                  survey_constants):
+    """:func:`_correct_and_survey` for velocity Verlet, predicting the next step."""
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
+                               half_dt2, survey_constants, False, True)
+
+
+@njit(cache=True, error_model="numpy")
+def _verlet_last(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+                 survey_constants):
+    """:func:`_correct_and_survey` for velocity Verlet, without predicting."""
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
+                               half_dt2, survey_constants, False, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _first_fault(alive, corrected, n, survey_constants):
+    """The error of the first live grain (in row order) whose corrected state is not finite
+    (ERR_NONFINITE) or has left the box (ERR_ESCAPE); RUNNING if none."""
+    disp_x, disp_y = survey_constants[0], survey_constants[1]
+    side_x, top_y = survey_constants[9], survey_constants[10]
     for i in range(n):
         if not alive[i]:
             continue
-        ax = force[i, 0] * inv_mass[i]
-        ay = force[i, 1] * inv_mass[i] - gravity
-        alpha = torque[i] * inv_inertia[i]
-        force[i, 0] = 0.0
-        force[i, 1] = 0.0
-        torque[i] = 0.0
-        # Correct this step and, when fusing, predict the next; (px, py) is the corrected
-        # position, (sx, sy) and spin the corrected Δt·v and Δt·ω.
-        if fuse and gear:
-            # One pass over the derivatives, the corrected values held in registers.
-            px, py, sx, sy, spin = gear_correct_predict(x, phi, i, ax, ay, alpha, half_dt2)
-        else:
-            if gear:
-                gear_correct(x, phi, i, ax, ay, alpha, half_dt2)
-            else:
-                verlet_correct(x, phi, i, ax, ay, alpha, half_dt2)
-            px, py, sx, sy, spin = x[i, 0, 0], x[i, 0, 1], x[i, 1, 0], x[i, 1, 1], phi[i, 1]
-            if fuse:  # Verlet
-                verlet_predict(x, phi, i)
-        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(spin)):
-            return L.ERR_NONFINITE, tallies
-        qx = px - disp_x
-        qy = py - disp_y
-        if abs(qx) > side_x or qy > top_y:
-            return L.ERR_ESCAPE, tallies
-        if not lid and qy < exit_y:
+        px = corrected[L.C_X, i]
+        py = corrected[L.C_Y, i]
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(corrected[L.C_SPIN, i])):
+            return L.ERR_NONFINITE
+        if abs(px - disp_x) > side_x or py - disp_y > top_y:
+            return L.ERR_ESCAPE
+    return L.RUNNING
+
+
+@njit(cache=True, inline="always")
+def _park_exits(grains, corrected, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt):
+    """Park the live grains among rows first..last that fell through the exit line, recording
+    their exit time t (s)."""
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    for i in range(first, last + 1):
+        if alive[i] and corrected[L.C_Y, i] - disp_y < exit_y:
             exit_time[grain_id[i]] = t
             alive[i] = 0
             for k in range(5):
@@ -121,29 +223,41 @@ def _correct(grains, scratch, exit_time, field_acc, kin, n, t, step_constants, f
                 phi[i, k] = 0.0
             x[i, 0, 0] = PARK_X + grain_id[i]
             store_kinematics(x, phi, inv_dt, kin, i)
-            continue
-        n_alive += 1
-        if monitor:
-            region_count, above_count, in_hopper = count_monitor_regions(
-                qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed,
-                arch_height, region_count, above_count, in_hopper)
-        if fields:
-            accumulate_fields(field_acc, qx, qy, sx * inv_dt, sy * inv_dt,
+
+
+@njit(cache=True, inline="always")
+def _fields(grains, rows, normal_load, field_acc, n, step_constants):
+    """Add every live grain, in row order, to its field cell of the current window."""
+    mass, alive = grains[3], grains[8]
+    corrected = rows[2]
+    inv_dt, gravity, disp_x, disp_y, fcell_inv, fx_lo, fy_lo, fnx, fny = step_constants
+    for i in range(n):
+        if alive[i]:
+            accumulate_fields(field_acc, corrected[L.C_X, i] - disp_x,
+                              corrected[L.C_Y, i] - disp_y, corrected[L.C_VX, i] * inv_dt,
+                              corrected[L.C_VY, i] * inv_dt,
                               normal_load[i] / (mass[i] * gravity), fx_lo, fy_lo, fcell_inv,
                               fnx, fny)
-        if fuse:
-            store_kinematics(x, phi, inv_dt, kin, i)
-            next_lo_x, next_hi_x, next_lo_y, next_hi_y = _grow_box(
-                x, x_build, i, next_lo_x, next_hi_x, next_lo_y, next_hi_y)
-
-    tallies = (region_count, above_count, in_hopper, n_alive, next_lo_x, next_hi_x, next_lo_y,
-               next_hi_y)
-    return L.RUNNING, tallies
 
 
 @njit(cache=True, error_model="numpy")
 def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop):
-    """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code."""
+    """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code.
+
+    The steps integrate struct-of-arrays copies of the grains' derivatives
+    (:mod:`kernel.integrators`), made here and copied back on every return, so that the state
+    (and a checkpoint of it) keeps its one layout."""
+    x, phi, alive = grains[0], grains[1], grains[8]
+    rows = new_rows(x, phi, ist[L.S_N])
+    status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                  step_stop, rows)
+    store_rows(rows, alive, x, phi, ist[L.S_N])
+    return status
+
+
+@njit(cache=True, error_model="numpy")
+def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop, rows):
+    """The steps of :func:`advance`, on the rows ``rows``."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     force, torque, normal_load = scratch
     jam_f, jam_i, shake_log, samples, exit_time = logs
@@ -205,28 +319,24 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
 
         n = ist[L.S_N]
         if not predicted:
-            lo_x = math.inf
-            hi_x = -math.inf
-            lo_y = math.inf
-            hi_y = -math.inf
-            for i in range(n):
-                if alive[i]:
-                    if gear:
-                        gear_predict(x, phi, i)
-                    else:
-                        verlet_predict(x, phi, i)
-                    store_kinematics(x, phi, inv_dt, kin, i)
-                    lo_x, hi_x, lo_y, hi_y = _grow_box(x, x_build, i, lo_x, hi_x, lo_y, hi_y)
+            if gear:
+                gear_predict(rows, n)
+            else:
+                verlet_predict(rows, n)
+            lo_x, hi_x, lo_y, hi_y = _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt)
         predicted = False
         wall_dx = fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X]
         wall_dy = fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y]
         box_x = max(hi_x, wall_dx) - min(lo_x, wall_dx)
         box_y = max(hi_y, wall_dy) - min(lo_y, wall_dy)
         if ist[L.S_NEED_REBUILD] == 1 or box_x * box_x + box_y * box_y > skin2:
+            # The rebuild sorts the grains' own arrays; the rows are copied back and afresh.
+            store_rows(rows, alive, x, phi, n)
             status = rebuild(grains, pairs, walls, prm, iprm, fs, ist)
             if status != L.RUNNING:
                 return status
             n = ist[L.S_N]
+            load_rows(x, phi, rows, n)
             refresh_work(grains, pairs, prm, ist, work)
 
         status = add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
@@ -236,34 +346,30 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
         disp_x = fs[L.F_DISP_X]
         disp_y = fs[L.F_DISP_Y]
         wall_vy = fs[L.F_WVEL_Y]
-        step_constants = (inv_dt, half_dt2, gravity, disp_x, disp_y, wall_vy, half_outlet,
-                          region_depth, fall_speed, arch_height, exit_y, side_x, top_y, fcell_inv,
-                          fx_lo, fy_lo, fnx, fny)
-        if fuse and monitor and not lid and not fields:
-            # The usual steps (fused, monitored, no fields) get copies of the loop with these
-            # flags as constants, which the compiler folds away: 1.7 % of a step. One copy per
-            # integrator, so that the fast preset (Verlet) gains it too.
-            if gear:
-                status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
-                                           step_constants, True, True, False, True, False)
-            else:
-                status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
-                                           step_constants, True, False, False, True, False)
+        survey_constants = (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth,
+                            fall_speed, arch_height, -math.inf if lid else exit_y, side_x, top_y)
+        step = (rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+                survey_constants)
+        if gear:
+            tallies = _gear_fused(*step) if fuse else _gear_last(*step)
         else:
-            status, tallies = _correct(grains, scratch, exit_time, field_acc, kin, n, t,
-                                       step_constants, fuse, gear, lid, monitor, fields)
-        if status != L.RUNNING:
-            return status
-        (region_count, above_count, in_hopper, n_alive, next_lo_x, next_hi_x, next_lo_y,
-         next_hi_y) = tallies
+            tallies = _verlet_fused(*step) if fuse else _verlet_last(*step)
+        (faults, exits, first_exit, last_exit, n_alive, in_hopper, region_count,
+         above_count) = tallies
+        corrected = rows[2]
+        if faults > 0:
+            return _first_fault(alive, corrected, n, survey_constants)
+        if exits > 0:
+            _park_exits(grains, corrected, exit_time, kin, first_exit, last_exit, t, exit_y,
+                        disp_y, inv_dt)
+        if fuse:
+            lo_x, hi_x, lo_y, hi_y = _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt)
+            predicted = True
+        if fields:
+            _fields(grains, rows, normal_load, field_acc, n, (inv_dt, gravity, disp_x, disp_y,
+                    fcell_inv, fx_lo, fy_lo, fnx, fny))
         ist[L.S_STEP] += 1
         ist[L.S_N_ALIVE] = n_alive
-        if fuse:
-            predicted = True
-            lo_x = next_lo_x
-            hi_x = next_hi_x
-            lo_y = next_lo_y
-            hi_y = next_hi_y
         ist[L.S_GRAIN_STEPS] += n_alive
         if lid:
             continue

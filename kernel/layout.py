@@ -138,3 +138,13 @@ K_VY = 3
 K_OMEGA = 4   # angular velocity, rad/s
 K_RADIUS = 5  # m
 KIN_ROW = 8   # two slots spare: a row stays one cache line
+
+# Rows of the corrected-state work array the correcting passes fill (kernel.integrators) and the
+# run loop's checks, exits, monitor and fields read: the state at the step's time, before the
+# prediction of the next step.
+C_X = 0       # position, m
+C_Y = 1
+C_VX = 2      # scaled velocity Δt·v, m
+C_VY = 3
+C_SPIN = 4    # Δt·ω
+N_CORRECTED = 5

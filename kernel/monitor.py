@@ -1,9 +1,10 @@
 """What the run loop observes: the jam monitor (MODEL.md, "Jams and shakes") and the
 coarse-grained fields (MODEL.md, "What is measured").
 
-Per step the corrector calls :func:`count_monitor_regions` and :func:`accumulate_fields` for
-each live grain (inlined into its loop), then the run loop calls :func:`jam_monitor` once, and
-:func:`close_field_window` at the end of each field window.
+Per step the correcting pass calls :func:`count_monitor_regions` for every grain and the
+fields pass :func:`accumulate_fields` for each live one (both inlined into their loops), then
+the run loop calls :func:`jam_monitor` once, and :func:`close_field_window` at the end of each
+field window.
 """
 
 import math
@@ -15,24 +16,23 @@ from . import layout as L
 
 @njit(cache=True, inline="always")
 def count_monitor_regions(qx, qy, vy, half_outlet, region_depth, fall_speed, arch_height,
-                          region_count, above_count, in_hopper):
+                          region_count, above_count, in_hopper, counted):
     """Count a grain at (qx, qy) (hopper frame, m) falling at vertical velocity vy (hopper
-    frame, m/s) into the monitor's tallies: the grains falling through the region of depth
-    ``region_depth`` just below the outlet, faster than ``fall_speed`` (m/s); the column over
-    the opening up to ``arch_height`` (where an arch would stand); and the grains still in
-    the hopper (y ≥ 0).
+    frame, m/s) into the monitor's tallies, if ``counted``: the grains falling through the
+    region of depth ``region_depth`` just below the outlet, faster than ``fall_speed`` (m/s);
+    the column over the opening up to ``arch_height`` (where an arch would stand); and the
+    grains still in the hopper (y ≥ 0).
 
     Only falling grains are flow: the region starts at the rims' centre line, so a keystone
     wedged in the opening with its centre just below that line sits in the region, at rest,
-    for as long as the jam lasts (docs/model.md, "Jams and shakes")."""
-    if abs(qx) < half_outlet:
-        if qy < 0.0:
-            if qy > -region_depth and vy < -fall_speed:
-                region_count += 1
-        elif qy < arch_height:
-            above_count += 1
-    if qy >= 0.0:
-        in_hopper += 1
+    for as long as the jam lasts (docs/model.md, "Jams and shakes").
+
+    Masks, not branches, so that the run loop's correcting pass, which calls this for every
+    grain (``counted`` false for those that left), stays one vectorized loop."""
+    over_opening = counted & (abs(qx) < half_outlet)
+    region_count += over_opening & (qy < 0.0) & (qy > -region_depth) & (vy < -fall_speed)
+    above_count += over_opening & (qy >= 0.0) & (qy < arch_height)
+    in_hopper += counted & (qy >= 0.0)
     return region_count, above_count, in_hopper
 
 

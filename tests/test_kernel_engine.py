@@ -2,13 +2,17 @@
 checkpoints, and every way a run can end."""
 
 import math
+import platform
+import re
 
 import numpy as np
 import pytest
+from numba import njit
 
 from kernel import KernelError, Realization, Scene, SceneError
 from kernel import layout as L
 from bench.speed import copy_state
+from kernel import engine
 from kernel.engine import advance
 from kernel.forces import compute_forces
 from kernel.system import System
@@ -502,3 +506,23 @@ def test_a_checkpoint_from_before_the_rim_could_bend_loads_with_a_straight_rim(t
         f.attrs["scene"] = json.dumps(saved)
     loaded = Realization.load_checkpoint(tmp_path / "old.h5")
     assert loaded.scene.rim_angle == 90.0 and not loaded.scene.rim_bends
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"),
+                    reason="reads x86 assembly")
+def test_the_correcting_loop_compiles_to_packed_arithmetic():
+    """The loop that corrects, predicts and surveys every grain is vectorized by LLVM only while
+    it has no branch, no call and few enough rows (kernel.engine._correct_and_survey), and a
+    change that breaks one of those doubles its cost without changing a result. Compiled
+    afresh (the cached copy cannot be inspected), its assembly must hold packed double
+    arithmetic (``mulpd``), which scalar code (``mulsd``) never has."""
+    fresh = njit(error_model="numpy")(engine._gear_fused.py_func)
+    n = 16
+    rows = (np.zeros((10, n)), np.zeros((4, n)), np.zeros((L.N_CORRECTED, n)))
+    scratch = (np.zeros((n, 2)), np.zeros(n), np.zeros(n))
+    survey = (0.0, 0.0, 1.0e5, 0.0, 0.01, 0.01, 0.1, 1.0, -0.05, 1.0, 1.0)
+    tallies = fresh(rows, scratch, np.ones(n), np.ones(n), np.ones(n, np.uint8), n, 9.81,
+                    1.0e-10, survey)
+    assert tallies[4] == n  # every grain stays
+    assembly = "\n".join(fresh.inspect_asm().values())
+    assert re.search(r"\bv?mulpd\b", assembly), "the correcting loop is no longer vectorized"

@@ -28,7 +28,7 @@ def _tally(scene, grains, arch_height=1.0):
     for qx, qy, vy in grains:
         region, above, inside = count_monitor_regions(
             qx, qy, vy, 0.5 * scene.outlet_width, 2.0 * scene.large_diameter,
-            scene.monitor_fall_speed, arch_height, region, above, inside)
+            scene.monitor_fall_speed, arch_height, region, above, inside, True)
     return region, above, inside
 
 
