@@ -53,7 +53,7 @@ class Candidate:
     """Start from the baseline's settled packing (the change acts only after opening)."""
 
 
-_WALL_CALL = "ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],"
+_WALL_CALL = "ri, r_w, kin[L.K_OMEGA, i], 0.0, mass[i],"
 
 
 CANDIDATES = {
@@ -82,7 +82,8 @@ CANDIDATES = {
     "wall_half_mass": Candidate(
         "grain–wall reduced mass m/2 instead of m (a large grain then rebounds from a wall with "
         "the grain–grain restitution)",
-        edits=(("forces.py", _WALL_CALL, "ri, r_w, kin[a + L.K_OMEGA], 0.0, 0.5 * mass[i],"),)),
+        edits=(("forces.py", _WALL_CALL,
+                "ri, r_w, kin[L.K_OMEGA, i], 0.0, 0.5 * mass[i],"),)),
     "wall_kinetic_friction": Candidate(
         "no tangential spring on grain–wall contacts (viscous friction capped at μ_w F_n)",
         edits=(("forces.py",
@@ -92,7 +93,7 @@ CANDIDATES = {
     "spinning_walls": Candidate(
         "wall particles fixed in place but free to spin (disks of the wall diameter, the "
         "grains' density and thickness), so friction spins them up instead of holding grains",
-        edits=(("forces.py", _WALL_CALL, "ri, r_w, kin[a + L.K_OMEGA], wall_base[w, 2], mass[i],"),
+        edits=(("forces.py", _WALL_CALL, "ri, r_w, kin[L.K_OMEGA, i], wall_base[w, 2], mass[i],"),
                ("forces.py", """        torque[i] -= ri * ncf
         if fields:
             normal_load[i] += fn

@@ -15,23 +15,27 @@ finished states into a result and errors into :class:`kernel.realization.KernelE
 "grow a log" request is made at the start of a step, before the state changes, so the caller
 can enlarge the array and call again without breaking bit-identity.
 
-What makes it fast (measured one change at a time, BENCHMARKS.md): the grains are corrected
-(and predicted, and checked, and counted for the monitor) in one loop that LLVM vectorizes,
-over struct-of-arrays copies of their derivatives, with no branch in it; the force loop reads a
-compact, flat kinematics array (one cache line a grain, offsets by shifts); it makes flat passes over the pair list instead of nesting a loop over each
-grain's partners (whose exits, like the touch test, the processor mispredicts); indices loaded
-from lists are unsigned, because Numba guards every access through a signed index it cannot
-prove non-negative with a compare-and-add for Python's negative indexing; the lists are
-rebuilt on a tighter (and still safe) displacement test than the usual one; and what would
-lengthen a contact's chain of dependent operations is taken off it (the square root and the
-division of 1/|r| in a vectorized pass, reduced masses once per rebuild). The step is bound by
-latency and instruction count, not by memory: a step of the default scene touches ~2.8 MB, but
-running its passes in cache-sized blocks gained nothing (BENCHMARKS.md).
+What makes it fast (measured one change at a time, BENCHMARKS.md): the grains are corrected,
+predicted, checked and counted for the monitor in one loop with no branch, over
+struct-of-arrays copies of their derivatives, which LLVM vectorizes; the force loop reads the
+kinematics from rows that loop fills four grains a store; it makes flat passes over the pair
+list instead of nesting a loop over each grain's partners (whose exits, like the touch test,
+the processor mispredicts); indices loaded from lists are unsigned, because Numba guards every
+access through a signed index it cannot prove non-negative with a compare-and-add for Python's
+negative indexing; the lists are rebuilt on a tighter (and still safe) displacement test than
+the usual one; and what would lengthen a contact's chain of dependent operations is taken off
+it (the square root and the division of 1/|r| in a vectorized pass, reduced masses once per
+rebuild). The contact loop is bound by latency and instruction count, not by memory: a step
+of the default scene touches ~2.8 MB, but running its passes in cache-sized blocks gained
+nothing (BENCHMARKS.md).
 """
 
 import math
 
+from llvmlite import ir
 from numba import njit
+from numba.core import types
+from numba.extending import intrinsic
 
 from . import layout as L
 from .forces import add_contact_forces, new_work, refresh_work, store_kinematics
@@ -45,6 +49,34 @@ from .walls import wall_motion
 PARK_X = 1.0e3
 """Grains that left are parked at (PARK_X + id, 0), 1 m apart, far from everything, so that
 stale list entries can never overlap; they are dropped at the next list rebuild."""
+
+
+@intrinsic
+def _float_bits(typingctx, value):
+    """The bits of a float64, as an int64."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, bits):
+    """The float64 with these bits (an int64)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+@njit(cache=True, inline="always")
+def _order_key(value):
+    """An int64 that orders as the float64 ``value`` does (−0 just before +0; its own inverse
+    on the keys). Integer minima and maxima vectorize; without fast-math, which would also let
+    the compiler drop the checks for NaN, floating ones do not."""
+    return value ^ ((value >> 63) & 0x7FFFFFFFFFFFFFFF)
+
+
+INF_KEY = 0x7FF0000000000000
+"""The order key of +inf (−INF_KEY − 1 is −inf's): the bounds of an empty box."""
 
 
 @njit(cache=True, inline="always")
@@ -68,14 +100,13 @@ def _grow_box(lin, x_build, i, lo_x, hi_x, lo_y, hi_y):
 @njit(cache=True, inline="always")
 def _store_row_kinematics(rows, inv_dt, kin, i):
     """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) from its
-    (predicted) rows into its row of the compact kinematics array."""
+    (predicted) rows into its column of the kinematics array."""
     lin, ang = rows[0], rows[1]
-    a = i * L.KIN_ROW
-    kin[a + L.K_X] = lin[0, i]
-    kin[a + L.K_Y] = lin[1, i]
-    kin[a + L.K_VX] = lin[2, i] * inv_dt
-    kin[a + L.K_VY] = lin[3, i] * inv_dt
-    kin[a + L.K_OMEGA] = ang[0, i] * inv_dt
+    kin[L.K_X, i] = lin[0, i]
+    kin[L.K_Y, i] = lin[1, i]
+    kin[L.K_VX, i] = lin[2, i] * inv_dt
+    kin[L.K_VY, i] = lin[3, i] * inv_dt
+    kin[L.K_OMEGA, i] = ang[0, i] * inv_dt
 
 
 @njit(cache=True, inline="always")
@@ -94,27 +125,37 @@ def _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt):
 
 
 @njit(cache=True, inline="always")
-def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
-                        survey_constants, gear, predict):
+def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity,
+                        half_dt2, survey_constants, gear, predict):
     """Correct every grain with its force and torque (zeroed after) and, when ``predict``,
     predict it for the next step, storing its corrected state in ``rows[2]``; and tally the
     live grains' corrected states on the way: how many are not finite or out of the box, how
     many fell through the exit line (and the first and last of their rows, for
     :func:`_park_exits`), how many stay, how many of those are in the hopper (y ≥ 0), and the
-    monitor's counts (:func:`kernel.monitor.count_monitor_regions`).
+    monitor's counts (:func:`kernel.monitor.count_monitor_regions`). When predicting, it also
+    fills every grain's kinematics and returns the order keys (:func:`_order_key`) of the
+    bounds of the staying grains' displacements since the list build (lo_x, hi_x, lo_y, hi_y).
 
-    One loop over all grains with no branch, which LLVM vectorizes four grains an instruction:
-    the grains that left are corrected too (their rows are never read) and masked out of the
+    One loop over all grains with no branch, which LLVM vectorizes four grains an instruction.
+    The grains that left are corrected too, without gravity: with no force on them they keep
+    their parked rows bit for bit, and so their parked kinematics; they are masked out of the
     tallies. The forces are read through a flat view and zeroed after the loop: through
     force[i, d], whose row stride is known only at run time, LLVM vectorizes for a stride of
     one float, and the check of that fails at run time and sends every step down the scalar
     loop; zeroed in the loop, the two stores of a row are merged into a call to memset, which
-    stops the vectorizer."""
+    stops the vectorizer. Each grain's arithmetic is a scalar loop's, operation for operation
+    (no fast-math), so the results are the same bits."""
     corrected = rows[2]
     force, torque = scratch[0], scratch[1]
     (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth, fall_speed, arch_height,
      exit_line, side_x, top_y) = survey_constants
     per_axis = force.reshape(-1)
+    built = x_build.reshape(-1)
+    lin = rows[0]
+    lo_x = INF_KEY
+    hi_x = -INF_KEY - 1
+    lo_y = INF_KEY
+    hi_y = -INF_KEY - 1
     faults = 0
     exits = 0
     first_exit = n
@@ -124,8 +165,9 @@ def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
     region_count = 0
     above_count = 0
     for i in range(n):
+        live = alive[i] != 0
         ax = per_axis[2 * i] * inv_mass[i]
-        ay = per_axis[2 * i + 1] * inv_mass[i] - gravity
+        ay = per_axis[2 * i + 1] * inv_mass[i] - (gravity if live else 0.0)
         alpha = torque[i] * inv_inertia[i]
         if gear:
             px, py, sx, sy, spin = gear_grain(rows, i, ax, ay, alpha, half_dt2, predict)
@@ -137,7 +179,6 @@ def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
         corrected[L.C_VY, i] = sy
         corrected[L.C_SPIN, i] = spin
 
-        live = alive[i] != 0
         qx = px - disp_x
         qy = py - disp_y
         # NaN fails every comparison, so a non-finite coordinate fails one of these.
@@ -152,42 +193,50 @@ def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
         region_count, above_count, in_hopper = count_monitor_regions(
             qx, qy, sy * inv_dt - wall_vy, half_outlet, region_depth, fall_speed, arch_height,
             region_count, above_count, in_hopper, stays)
+        if predict:
+            _store_row_kinematics(rows, inv_dt, kin, i)
+            key_x = _order_key(_float_bits(lin[0, i] - built[2 * i]))
+            key_y = _order_key(_float_bits(lin[1, i] - built[2 * i + 1]))
+            lo_x = min(lo_x, key_x if stays else INF_KEY)
+            hi_x = max(hi_x, key_x if stays else -INF_KEY - 1)
+            lo_y = min(lo_y, key_y if stays else INF_KEY)
+            hi_y = max(hi_y, key_y if stays else -INF_KEY - 1)
     force[:n] = 0.0
     torque[:n] = 0.0
     return (faults, exits, first_exit, last_exit, staying, in_hopper, region_count,
-            above_count)
+            above_count, lo_x, hi_x, lo_y, hi_y)
 
 
 @njit(cache=True, error_model="numpy")
-def _gear_fused(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+def _gear_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                 survey_constants):
     """:func:`_correct_and_survey` for Gear, predicting the next step."""
-    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
-                               half_dt2, survey_constants, True, True)
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n,
+                               gravity, half_dt2, survey_constants, True, True)
 
 
 @njit(cache=True, error_model="numpy")
-def _gear_last(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+def _gear_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                survey_constants):
     """:func:`_correct_and_survey` for Gear, without predicting."""
-    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
-                               half_dt2, survey_constants, True, False)
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n,
+                               gravity, half_dt2, survey_constants, True, False)
 
 
 @njit(cache=True, error_model="numpy")
-def _verlet_fused(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+def _verlet_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                   survey_constants):
     """:func:`_correct_and_survey` for velocity Verlet, predicting the next step."""
-    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
-                               half_dt2, survey_constants, False, True)
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n,
+                               gravity, half_dt2, survey_constants, False, True)
 
 
 @njit(cache=True, error_model="numpy")
-def _verlet_last(rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+def _verlet_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                  survey_constants):
     """:func:`_correct_and_survey` for velocity Verlet, without predicting."""
-    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, n, gravity,
-                               half_dt2, survey_constants, False, False)
+    return _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n,
+                               gravity, half_dt2, survey_constants, False, False)
 
 
 @njit(cache=True, error_model="numpy")
@@ -209,9 +258,10 @@ def _first_fault(alive, corrected, n, survey_constants):
 
 
 @njit(cache=True, inline="always")
-def _park_exits(grains, corrected, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt):
-    """Park the live grains among rows first..last that fell through the exit line, recording
-    their exit time t (s)."""
+def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt):
+    """Park the live grains among rows first..last that fell through the exit line (their
+    derivatives, their rows and their kinematics), recording their exit time t (s)."""
+    corrected = rows[2]
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     for i in range(first, last + 1):
         if alive[i] and corrected[L.C_Y, i] - disp_y < exit_y:
@@ -223,6 +273,9 @@ def _park_exits(grains, corrected, exit_time, kin, first, last, t, exit_y, disp_
                 phi[i, k] = 0.0
             x[i, 0, 0] = PARK_X + grain_id[i]
             store_kinematics(x, phi, inv_dt, kin, i)
+            rows[0][:, i] = 0.0
+            rows[1][:, i] = 0.0
+            rows[0][0, i] = x[i, 0, 0]
 
 
 @njit(cache=True, inline="always")
@@ -348,22 +401,25 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
         wall_vy = fs[L.F_WVEL_Y]
         survey_constants = (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth,
                             fall_speed, arch_height, -math.inf if lid else exit_y, side_x, top_y)
-        step = (rows, scratch, inv_mass, inv_inertia, alive, n, gravity, half_dt2,
+        step = (rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                 survey_constants)
         if gear:
             tallies = _gear_fused(*step) if fuse else _gear_last(*step)
         else:
             tallies = _verlet_fused(*step) if fuse else _verlet_last(*step)
-        (faults, exits, first_exit, last_exit, n_alive, in_hopper, region_count,
-         above_count) = tallies
+        (faults, exits, first_exit, last_exit, n_alive, in_hopper, region_count, above_count,
+         key_lo_x, key_hi_x, key_lo_y, key_hi_y) = tallies
         corrected = rows[2]
         if faults > 0:
             return _first_fault(alive, corrected, n, survey_constants)
         if exits > 0:
-            _park_exits(grains, corrected, exit_time, kin, first_exit, last_exit, t, exit_y,
-                        disp_y, inv_dt)
+            _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y, disp_y,
+                        inv_dt)
         if fuse:
-            lo_x, hi_x, lo_y, hi_y = _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt)
+            lo_x = _bits_float(_order_key(key_lo_x))
+            hi_x = _bits_float(_order_key(key_hi_x))
+            lo_y = _bits_float(_order_key(key_lo_y))
+            hi_y = _bits_float(_order_key(key_hi_y))
             predicted = True
         if fields:
             _fields(grains, rows, normal_load, field_acc, n, (inv_dt, gravity, disp_x, disp_y,

@@ -1,9 +1,11 @@
 """Contact forces of a step: the grain–grain and grain–wall loops over the neighbour lists.
 
-The force loop reads a compact, flat kinematics array (``work[0]``: one row of ``KIN_ROW``
-floats a grain, one cache line, offsets by shifts) that the run loop's corrector fills as it
-goes; :func:`refresh_work` fills it afresh after a list rebuild reordered the grains. The
-contact law itself is :func:`kernel.contacts.contact_force`.
+The force loop reads a kinematics array (``work[0]``, [N_KIN, n]: position, velocity, spin
+and radius, one row each, ``kernel.layout``'s K_ slots) that the run loop's vectorized
+correcting loop fills, four grains a store; :func:`refresh_work` fills it afresh after a list
+rebuild reordered the grains. (It used to be one row of 8 floats a grain, a cache line each:
+as rows the force loop is as fast, and the correcting loop no longer needs a scalar pass to
+fill it, BENCHMARKS.md.) The contact law itself is :func:`kernel.contacts.contact_force`.
 """
 
 import math
@@ -29,14 +31,13 @@ def _record_overlap(overlap, d_min, worst, limit, status):
 
 @njit(cache=True, inline="always")
 def store_kinematics(x, phi, inv_dt, kin, i):
-    """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) into its row of
-    the compact kinematics array."""
-    a = i * L.KIN_ROW
-    kin[a + L.K_X] = x[i, 0, 0]
-    kin[a + L.K_Y] = x[i, 0, 1]
-    kin[a + L.K_VX] = x[i, 1, 0] * inv_dt
-    kin[a + L.K_VY] = x[i, 1, 1] * inv_dt
-    kin[a + L.K_OMEGA] = phi[i, 1] * inv_dt
+    """Copy grain i's position (m), velocity (m/s) and angular velocity (rad/s) into its column
+    of the kinematics array."""
+    kin[L.K_X, i] = x[i, 0, 0]
+    kin[L.K_Y, i] = x[i, 0, 1]
+    kin[L.K_VX, i] = x[i, 1, 0] * inv_dt
+    kin[L.K_VY, i] = x[i, 1, 1] * inv_dt
+    kin[L.K_OMEGA, i] = phi[i, 1] * inv_dt
 
 
 @njit(cache=True, inline="always")
@@ -50,17 +51,17 @@ def _spring(xi, k, history):
 @njit(cache=True, error_model="numpy")
 def refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
-    every grain's kinematics row, with its radius (m), the row (grain i) of every grain–grain
-    and grain–wall list entry and the reduced mass (kg) of every grain–grain entry. The reduced mass is a division a touching pair used to repeat at every
-    step; once per rebuild it is the same number (the same operands), and the force loop is
-    1.6 % faster (BENCHMARKS.md)."""
+    every grain's kinematics, with its radius (m), the row (grain i) of every grain–grain and
+    grain–wall list entry and the reduced mass (kg) of every grain–grain entry. The reduced
+    mass is a division a touching pair used to repeat at every step; once per rebuild it is the
+    same number (the same operands), and the force loop is 1.6 % faster (BENCHMARKS.md)."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     pair_start, pair_j, pair_xi, wpair_start, wpair_j, wpair_xi = pairs
     kin, pair_i, wpair_i, pair_mbar = work[0], work[1], work[2], work[5]
     inv_dt = 1.0 / prm[L.P_DT]
     for i in range(ist[L.S_N]):
         store_kinematics(x, phi, inv_dt, kin, i)
-        kin[i * L.KIN_ROW + L.K_RADIUS] = radius[i]
+        kin[L.K_RADIUS, i] = radius[i]
         for k in range(pair_start[i], pair_start[i + 1]):
             pair_i[k] = i
             pair_mbar[k] = 1.0 / (inv_mass[i] + inv_mass[pair_j[k]])
@@ -71,12 +72,12 @@ def refresh_work(grains, pairs, prm, ist, work):
 @njit(cache=True, error_model="numpy")
 def new_work(grains, pairs, prm, ist):
     """Allocate and fill the derived work arrays of one :func:`kernel.engine.advance` call:
-    the kinematics rows, the row of each grain–grain and grain–wall entry, the touching list
+    the kinematics, the row of each grain–grain and grain–wall entry, the touching list
     (list entries), the touching pairs' r² (m², then 1/r, 1/m) and the reduced masses. They are
     never saved: a checkpoint holds the state they are computed from."""
     x = grains[0]
     pair_j = pairs[1]
-    work = (np.empty(x.shape[0] * L.KIN_ROW), np.empty(pair_j.shape[0], np.uint32),
+    work = (np.empty((L.N_KIN, x.shape[0])), np.empty(pair_j.shape[0], np.uint32),
             np.empty(pairs[4].shape[0], np.uint32), np.empty(pair_j.shape[0], np.uint32),
             np.empty(pair_j.shape[0]), np.empty(pair_j.shape[0]))
     refresh_work(grains, pairs, prm, ist, work)
@@ -94,16 +95,14 @@ def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_to
         k = touching[q]
         i = pair_i[k]
         j = pair_j[k]
-        a = i * L.KIN_ROW
-        b = j * L.KIN_ROW
-        dx = kin[a + L.K_X] - kin[b + L.K_X]
-        dy = kin[a + L.K_Y] - kin[b + L.K_Y]
-        ri = kin[a + L.K_RADIUS]
-        rj = kin[b + L.K_RADIUS]
+        dx = kin[L.K_X, i] - kin[L.K_X, j]
+        dy = kin[L.K_Y, i] - kin[L.K_Y, j]
+        ri = kin[L.K_RADIUS, i]
+        rj = kin[L.K_RADIUS, j]
         sx, sy = _spring(pair_xi, k, history)
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, dx * dx + dy * dy, inv_distance[q], kin[a + L.K_VX] - kin[b + L.K_VX],
-            kin[a + L.K_VY] - kin[b + L.K_VY], ri, rj, kin[a + L.K_OMEGA], kin[b + L.K_OMEGA],
+            dx, dy, dx * dx + dy * dy, inv_distance[q], kin[L.K_VX, i] - kin[L.K_VX, j],
+            kin[L.K_VY, i] - kin[L.K_VY, j], ri, rj, kin[L.K_OMEGA, i], kin[L.K_OMEGA, j],
             pair_mbar[k], kn, kt, gamma_n, mu, sx, sy, dt, friction, history, damped)
         if history:
             pair_xi[k, 0], pair_xi[k, 1] = sx, sy
@@ -123,9 +122,9 @@ def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_to
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
-    """Add the contact forces and torques on every grain, from the kinematics rows in
-    ``work``, to ``force`` and ``torque`` (zero on entry: the corrector zeroes each grain's
-    after reading it). Returns RUNNING or ERR_OVERLAP.
+    """Add the contact forces and torques on every grain, from the kinematics in
+    ``work``, to ``force`` and ``torque`` (zero on entry: the correcting loop zeroes them after
+    reading them). Returns RUNNING or ERR_OVERLAP.
 
     Flat passes over the pair list rather than a loop over grains with a loop over their
     partners: the first picks out the pairs that touch (branch-free, and forgets the springs of
@@ -172,11 +171,9 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     for k in range(ist[L.S_N_PAIRS]):
         i = pair_i[k]
         j = pair_j[k]
-        a = i * L.KIN_ROW
-        b = j * L.KIN_ROW
-        dx = kin[a + L.K_X] - kin[b + L.K_X]
-        dy = kin[a + L.K_Y] - kin[b + L.K_Y]
-        reach = kin[a + L.K_RADIUS] + kin[b + L.K_RADIUS]
+        dx = kin[L.K_X, i] - kin[L.K_X, j]
+        dy = kin[L.K_Y, i] - kin[L.K_Y, j]
+        reach = kin[L.K_RADIUS, i] + kin[L.K_RADIUS, j]
         r2 = dx * dx + dy * dy
         touches = r2 < reach * reach
         touching[n_touching] = k
@@ -210,10 +207,9 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     for k in range(ist[L.S_N_WPAIRS]):
         i = wpair_i[k]
         w = wpair_j[k]
-        a = i * L.KIN_ROW
-        ri = kin[a + L.K_RADIUS]
-        dx = kin[a + L.K_X] - (wall_base[w, 0] + disp_x)
-        dy = kin[a + L.K_Y] - (wall_base[w, 1] + disp_y)
+        ri = kin[L.K_RADIUS, i]
+        dx = kin[L.K_X, i] - (wall_base[w, 0] + disp_x)
+        dy = kin[L.K_Y, i] - (wall_base[w, 1] + disp_y)
         reach = ri + r_w
         r2 = dx * dx + dy * dy
         if r2 >= reach * reach:
@@ -226,8 +222,8 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
         rim = on_rim(wall_base[w, 0], wall_base[w, 1], rim_x, rim_length, r_w)
         mu_c = mu_rim if rim else mu_w
         fx, fy, ncf, fn, overlap, sx, sy = contact_force(
-            dx, dy, r2, 1.0 / math.sqrt(r2), kin[a + L.K_VX] - wvx, kin[a + L.K_VY] - wvy,
-            ri, r_w, kin[a + L.K_OMEGA], 0.0, mass[i],
+            dx, dy, r2, 1.0 / math.sqrt(r2), kin[L.K_VX, i] - wvx, kin[L.K_VY, i] - wvy,
+            ri, r_w, kin[L.K_OMEGA, i], 0.0, mass[i],
             kn, kt, gamma_w, mu_c, sx, sy, dt, wall_friction, history, wall_damped)
         if history:
             wpair_xi[k, 0], wpair_xi[k, 1] = sx, sy

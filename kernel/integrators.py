@@ -32,12 +32,12 @@ from numba import njit
 
 from . import layout as L
 
-# The correcting loop reads and writes ~20 rows; LLVM vectorizes a loop only after checking at
+# The correcting loop reads and writes ~25 rows; LLVM vectorizes a loop only after checking at
 # run time that the rows it writes do not overlap the others, and by default gives up beyond
 # 128 such checks (the loop then runs one grain at a time, at twice the cost). They take less
-# than a microsecond, once a step. The option is read when a loop is compiled, so it is set here, on import, before
-# kernel.engine (which imports this module) compiles anything. LLVM has had it since release 11;
-# an option it does not know would end the process.
+# than a microsecond, once a step. The option is read when a loop is compiled, so it is set
+# here, on import, before kernel.engine (which imports this module) compiles anything. LLVM
+# has had it since release 11; an option it does not know would end the process.
 if llvm.llvm_version_info >= (11,):
     llvm.set_option("hopperflow", "-vectorize-memory-check-threshold=512")
 

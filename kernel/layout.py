@@ -129,15 +129,15 @@ FINISHED = {EMPTY: "empty", UNJAMMABLE: "unjammable", STALLED: "stalled", JAMMED
 ERRORS = {ERR_NONFINITE: "non-finite", ERR_OVERLAP: "overlap", ERR_ESCAPE: "escape",
           ERR_PAIR_OVERFLOW: "buffer-overflow", ERR_LOG_OVERFLOW: "log-overflow"}
 
-# Rows of the kinematics work array the force passes read (kernel.forces): flat, KIN_ROW values a
-# grain, so that a row is one cache line and its offset a shift, not a runtime stride.
+# Rows of the kinematics work array the force passes read (kernel.forces), [N_KIN, n]: the run
+# loop's vectorized correcting loop writes a row of four grains with one store.
 K_X = 0       # position, m
 K_Y = 1
 K_VX = 2      # velocity, m/s
 K_VY = 3
 K_OMEGA = 4   # angular velocity, rad/s
 K_RADIUS = 5  # m
-KIN_ROW = 8   # two slots spare: a row stays one cache line
+N_KIN = 6
 
 # Rows of the corrected-state work array the correcting passes fill (kernel.integrators) and the
 # run loop's checks, exits, monitor and fields read: the state at the step's time, before the

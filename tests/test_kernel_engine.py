@@ -521,8 +521,8 @@ def test_the_correcting_loop_compiles_to_packed_arithmetic():
     rows = (np.zeros((10, n)), np.zeros((4, n)), np.zeros((L.N_CORRECTED, n)))
     scratch = (np.zeros((n, 2)), np.zeros(n), np.zeros(n))
     survey = (0.0, 0.0, 1.0e5, 0.0, 0.01, 0.01, 0.1, 1.0, -0.05, 1.0, 1.0)
-    tallies = fresh(rows, scratch, np.ones(n), np.ones(n), np.ones(n, np.uint8), n, 9.81,
-                    1.0e-10, survey)
+    tallies = fresh(rows, scratch, np.ones(n), np.ones(n), np.ones(n, np.uint8), np.zeros((n, 2)),
+                    np.zeros((L.N_KIN, n)), n, 9.81, 1.0e-10, survey)
     assert tallies[4] == n  # every grain stays
     assembly = "\n".join(fresh.inspect_asm().values())
     assert re.search(r"\bv?mulpd\b", assembly), "the correcting loop is no longer vectorized"
