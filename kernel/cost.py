@@ -9,8 +9,8 @@ from .scene import GRAVITY, Scene
 MEASURED_RATE = 2.9e7
 """Kernel speed on one core of the development machines (default scene, Gear, dense discharge),
 grain-steps/s, used for cost estimates: the quiet-machine median of ``campaign bench --lammps``
-at the vectorized-corrector kernel (2.97 and 2.92 × 10⁷ in two runs, BENCHMARKS.md); a loaded
-machine runs slower."""
+at the vectorized-corrector kernel (2.97 × 10⁷; 2.92, 2.97 and 3.08 in three runs,
+BENCHMARKS.md), rounded down; a loaded machine runs slower."""
 
 BEVERLOO_C = 1.12
 BEVERLOO_K = 0.96
