@@ -15,10 +15,23 @@ for validation), ``theory`` (closed forms the tests compare with). The measureme
 (speed, LAMMPS, work-precision) are the separate ``bench`` package.
 """
 
-from .cost import estimate_cost
-from .packing import packing_key
-from .realization import KernelError, Realization, RunResult
-from .scene import Scene, SceneError
+import llvmlite.binding as _llvm
+
+# The run loop's correcting loop (kernel.engine._correct_and_survey) reads and writes ~25 rows.
+# Numba cannot tell LLVM that two arrays do not overlap, so LLVM vectorizes a loop only after
+# checking that at run time, and by default gives up beyond 128 such checks: the loop then runs
+# one grain at a time, at twice the cost. It needs ~500 (under a microsecond, once a step). The
+# option is read when a loop is compiled and is process-wide, so it is set here, where every
+# import of a kernel module passes first; it also lets other Numba loops in the process take
+# more checks (compile time, not results). LLVM has had it since release 11, and an option it
+# does not know would end the process.
+if _llvm.llvm_version_info >= (11,):
+    _llvm.set_option("hopperflow", "-vectorize-memory-check-threshold=512")
+
+from .cost import estimate_cost  # noqa: E402
+from .packing import packing_key  # noqa: E402
+from .realization import KernelError, Realization, RunResult  # noqa: E402
+from .scene import Scene, SceneError  # noqa: E402
 
 __all__ = ["Scene", "SceneError", "Realization", "RunResult", "KernelError", "estimate_cost",
            "packing_key"]

@@ -12,7 +12,7 @@ The run loop integrates struct-of-arrays copies of these derivatives (``rows``: 
 :func:`store_rows`), so that its loop over the grains does the same arithmetic on consecutive
 elements of a few rows, which LLVM vectorizes four grains an instruction
 (:func:`kernel.engine._correct_and_survey` calls :func:`gear_grain` or :func:`verlet_grain` for
-every grain). Every grain is processed, the ones that left too: their copies are never stored
+every grain; ``kernel/__init__.py`` lets LLVM emit the run-time overlap checks that takes). Every grain is processed, the ones that left too: their copies are never stored
 back (their rows of ``x`` and ``phi`` stay parked). A grain's arithmetic is the scalar one,
 operation for operation (no fast-math), so the results are the same bits as a loop over grains.
 
@@ -26,20 +26,10 @@ operation for operation (no fast-math), so the results are the same bits as a lo
   e = 0.5, δ = 50 (tests/test_kernel_collisions.py).
 """
 
-import llvmlite.binding as llvm
 import numpy as np
 from numba import njit
 
 from . import layout as L
-
-# The correcting loop reads and writes ~25 rows; LLVM vectorizes a loop only after checking at
-# run time that the rows it writes do not overlap the others, and by default gives up beyond
-# 128 such checks (the loop then runs one grain at a time, at twice the cost). They take less
-# than a microsecond, once a step. The option is read when a loop is compiled, so it is set
-# here, on import, before kernel.engine (which imports this module) compiles anything. LLVM
-# has had it since release 11; an option it does not know would end the process.
-if llvm.llvm_version_info >= (11,):
-    llvm.set_option("hopperflow", "-vectorize-memory-check-threshold=512")
 
 GEAR_C0 = 19.0 / 90.0
 GEAR_C1 = 3.0 / 4.0
