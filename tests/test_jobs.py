@@ -724,7 +724,7 @@ def test_slurm_scancel_stops_the_chain_after_a_checkpoint(scheduler, tmp_path):
     runs = scheduler.run_all(job)
     log = read_log(runs[0])
     assert len(runs) == 1 and runs[0]["seconds"] < 45, log
-    assert "SIGTERM received" in log and "this job got SIGTERM" in log
+    assert "SIGTERM received" in log and "this job got SIGTERM" in log, log
     assert not [c for c in scheduler.calls("scontrol") if c["argv"][0] == "requeue"]
     assert list((output / "checkpoints").glob("*.h5"))
     assert json.loads((output / "status.json").read_text())["state"] == "interrupted"
