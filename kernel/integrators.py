@@ -12,9 +12,11 @@ The run loop integrates struct-of-arrays copies of these derivatives (``rows``: 
 :func:`store_rows`), so that its loop over the grains does the same arithmetic on consecutive
 elements of a few rows, which LLVM vectorizes four grains an instruction
 (:func:`kernel.engine._correct_and_survey` calls :func:`gear_grain` or :func:`verlet_grain` for
-every grain; ``kernel/__init__.py`` lets LLVM emit the run-time overlap checks that takes). Every grain is processed, the ones that left too: their copies are never stored
-back (their rows of ``x`` and ``phi`` stay parked). A grain's arithmetic is the scalar one,
-operation for operation (no fast-math), so the results are the same bits as a loop over grains.
+every grain; ``kernel/__init__.py`` lets LLVM emit the run-time overlap checks that takes).
+Every grain is processed, the ones that left too: with no force and no gravity on them their
+parked copies stay as they are, and they are not stored back. A grain's arithmetic is the
+scalar one, operation for operation (no fast-math), so the results are the same bits as a
+loop over grains.
 
 - "gear4": Gear predictor–corrector for second-order equations with derivatives up to the 4th
   (five values). Corrector coefficients (19/90, 3/4, 1, 1/2, 1/12), the set Gear recommends
@@ -40,7 +42,7 @@ GEAR_C4 = 1.0 / 12.0
 @njit(cache=True, error_model="numpy")
 def new_rows(x, phi, n):
     """Struct-of-arrays copies ``(lin [10, cap], ang [4, cap], corrected [5, cap])`` of the
-    derivatives of grains 0..n−1 (``corrected`` is filled by the correcting passes)."""
+    derivatives of grains 0..n−1 (``corrected`` is filled by the run loop's correcting loop)."""
     cap = x.shape[0]
     rows = (np.empty((10, cap)), np.empty((4, cap)), np.empty((L.N_CORRECTED, cap)))
     load_rows(x, phi, rows, n)

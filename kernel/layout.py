@@ -139,9 +139,9 @@ K_OMEGA = 4   # angular velocity, rad/s
 K_RADIUS = 5  # m
 N_KIN = 6
 
-# Rows of the corrected-state work array the correcting passes fill (kernel.integrators) and the
-# run loop's checks, exits, monitor and fields read: the state at the step's time, before the
-# prediction of the next step.
+# Rows of the corrected-state work array the run loop's correcting loop fills
+# (kernel.engine._correct_and_survey) and its fault, exit and fields passes read: the state at
+# the step's time, before the prediction of the next step.
 C_X = 0       # position, m
 C_Y = 1
 C_VX = 2      # scaled velocity Δt·v, m
