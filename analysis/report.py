@@ -181,6 +181,16 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
             "r2_log_survival", "dispersion_pvalue", "verdict"]),
             "Survival statistics per grid point (times in s; dispersion_pvalue: common jam rate "
             "across realizations)")
+        page.table(report_dir, "survival_conventions", tables.flat(surv, [
+            "n_realizations", "n_jams", "jams_per_realization", "n_shakes",
+            "shakes_per_realization", "mean_survival_algebraic", "mean_survival_with_final",
+            "mean_survival_shakes", "mean_survival_shakes_with_final"]),
+            "The counting conventions side by side (times in s). A paper's \"time between two "
+            "consecutive jams/shakes\" may count each repeated shake of one jam as an event of "
+            "its own (\"shakes\") or not (\"jams\"), and may or may not count the last "
+            "interval, to the end of the run (\"with final\"); between shakes, each interval "
+            "also holds the monitor's detection lag (up to t_check). A comparison with "
+            "published numbers should say which column it uses.")
         results["survival"] = surv
         for suffix, frame, caption in tables.by_axes(surv, [
                 ("mean_survival", None, "ML mean survival time τ̂ (s), censored exponential"),

@@ -107,6 +107,47 @@ def intervals(ds: xr.Dataset, point: int) -> Intervals:
                      flow_duration=duration)
 
 
+CONVENTIONS = {
+    "mean_survival_algebraic": "between jams, final interval left out",
+    "mean_survival_with_final": "between jams, final interval (to the end) included",
+    "mean_survival_shakes": "between shakes, final interval left out",
+    "mean_survival_shakes_with_final": "between shakes, final interval included",
+}
+"""The algebraic means of survival time a comparison with a paper may mean, by variable of
+:func:`fit`. Kondic (2014) says "the time between two consecutive jams/shakes" without saying
+whether a repeated shake of one jam starts a new interval or whether the last interval (to the
+empty hopper) counts (../shared/PAPER.md). Between jams: the flowing time from the restart to
+the jam's start. Between shakes: the time from the end of one shake (or the opening) to the
+start of the next, so every shake ends an interval (a repeat one of about t_check) and the
+monitor's detection lag is in each; ``shake_interval`` in the dataset."""
+
+
+def shake_intervals_of(ds: xr.Dataset, point: int) -> np.ndarray:
+    """The survival intervals of one point counted between shakes (``shake_interval`` of its
+    finished tasks' shakes), s; empty for a dataset gathered before they were recorded."""
+    if "shake_interval" not in ds:
+        return np.zeros(0)
+    tasks = data.tasks_of_point(ds, point)
+    mine = np.isin(ds["shake_task"].values, tasks)
+    return ds["shake_interval"].values[mine].astype(float)
+
+
+def convention_means(ds: xr.Dataset, point: int) -> dict[str, float]:
+    """The algebraic mean survival time of one point in each of :data:`CONVENTIONS`, s (NaN
+    where there is no interval), with ``n_shakes``."""
+    iv = intervals(ds, point)
+    shaken = shake_intervals_of(ds, point)
+
+    def mean(values):
+        return float(np.mean(values)) if len(values) else np.nan
+
+    return {"mean_survival_algebraic": mean(iv.observed),
+            "mean_survival_with_final": mean(np.concatenate([iv.observed, iv.censored])),
+            "mean_survival_shakes": mean(shaken),
+            "mean_survival_shakes_with_final": mean(np.concatenate([shaken, iv.censored])),
+            "n_shakes": float(shaken.size) if "shake_interval" in ds else np.nan}
+
+
 def exponential_mean(n_jams: int, exposure: float, confidence: float = 0.95):
     """Maximum-likelihood mean survival time of an exponential law and its exact interval.
 
@@ -424,6 +465,9 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         On ``point`` (grid parameters as coordinates): ``n_realizations``, ``n_jams``,
         ``exposure_time``, ``mean_survival_algebraic`` (+ ``_se``), ``mean_survival``
         (ML, censored) with ``mean_survival_low``/``_high``, ``jams_per_realization``,
+        the algebraic means of the other counting conventions (:data:`CONVENTIONS`:
+        ``mean_survival_with_final``, ``mean_survival_shakes``,
+        ``mean_survival_shakes_with_final``), ``n_shakes``, ``shakes_per_realization``,
         ``gof_statistic``, ``gof_pvalue``, ``weibull_shape``, ``weibull_scale``,
         ``weibull_lr``, ``weibull_pvalue``, ``weibull_shape_low``/``_high`` (profile
         likelihood), ``r2_log_survival``, ``mean_survival_r2`` (from the
@@ -436,7 +480,9 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
              "mean_survival", "mean_survival_low", "mean_survival_high", "jams_per_realization",
              "gof_statistic", "gof_pvalue", "weibull_shape", "weibull_scale", "weibull_lr",
              "weibull_pvalue", "weibull_shape_low", "weibull_shape_high", "r2_log_survival",
-             "mean_survival_r2", "dispersion", "dispersion_pvalue"]
+             "mean_survival_r2", "dispersion", "dispersion_pvalue", "mean_survival_with_final",
+             "mean_survival_shakes", "mean_survival_shakes_with_final", "n_shakes",
+             "shakes_per_realization"]
     out = {name: np.full(pts.sizes["point"], np.nan) for name in names}
     verdicts = []
     for i, point in enumerate(pts["point"].values):
@@ -449,6 +495,11 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
             verdicts.append("no finished realizations")
             continue
         out["jams_per_realization"][i] = n / n_real
+        means = convention_means(ds, point)
+        for name in ("mean_survival_with_final", "mean_survival_shakes",
+                     "mean_survival_shakes_with_final", "n_shakes"):
+            out[name][i] = means[name]
+        out["shakes_per_realization"][i] = means["n_shakes"] / n_real
         if n:
             out["mean_survival_algebraic"][i] = iv.observed.mean()
             if n > 1:
@@ -476,6 +527,13 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS,
         verdicts.append(verdict)
     attrs = {
         "mean_survival_algebraic": ("s", "algebraic mean of observed survival times"),
+        "mean_survival_with_final": ("s", "algebraic mean survival, between jams, final "
+                                          "intervals included"),
+        "mean_survival_shakes": ("s", "algebraic mean survival, between shakes"),
+        "mean_survival_shakes_with_final": ("s", "algebraic mean survival, between shakes, "
+                                                 "final intervals included"),
+        "n_shakes": ("1", "shakes"),
+        "shakes_per_realization": ("1", "mean shakes per finished realization"),
         "mean_survival_algebraic_se": ("s", "standard error of the algebraic mean"),
         "mean_survival": ("s", "ML mean survival time, exponential law, final intervals censored"),
         "mean_survival_low": ("s", "lower confidence bound (exact Poisson)"),

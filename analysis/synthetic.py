@@ -350,6 +350,16 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
            "jam_grains_remaining": jams[:, 5].astype(np.int64)}
     shakes = np.array(shake_rows, dtype=float).reshape(-1, 2)
     shake = {"shake_task": shakes[:, 0].astype(np.int64), "shake_start": shakes[:, 1]}
+    # Counted between shakes as the gather counts them, task by task.
+    shake["shake_interval"] = np.zeros(shake["shake_start"].size)
+    shake["shake_repeat"] = np.zeros(shake["shake_start"].size, dtype=np.int64)
+    jam_task = jam["jam_task"]
+    for k in np.unique(shake["shake_task"]):
+        mine = shake["shake_task"] == k
+        interval, repeat = schema.shake_intervals(shake["shake_start"][mine],
+                                           jam["shakes"][jam_task == k], scene["shake_period"])
+        shake["shake_interval"][mine] = interval
+        shake["shake_repeat"][mine] = repeat
 
     # N(t) sampled as the kernel samples it (every sample_interval up to the end of the run),
     # on the gather's common axis; carried forward past a task's end, missing for unfinished.

@@ -176,7 +176,7 @@ def measure_one(overrides: dict, seed: int, t_start: float, t_end: float, cache:
         return failed_row(str(exc))
     mass = scene.grain_mass(res.grain_diameter)
     blocked = blocked_intervals(res.jam_time, res.shakes, res.shake_start, scene.shake_period,
-                                res.end_time)
+                                res.end_time, res.ended_in_jam)
     lost = sum(max(0.0, min(b, t_end) - max(a, t_start)) for a, b in blocked)
     left = (res.exit_time >= t_start) & (res.exit_time < t_end)
     span = t_end - t_start - lost

@@ -56,6 +56,17 @@ TABLE_4 = [
     ({"outlet_width": 0.043}, 15.76, 1),
     ({"outlet_width": 0.045}, 14.52, 1),
 ]
+TABLE_3 = {
+    # outlet width (m) -> (published mean survival time (s, the algebraic mean), jamming
+    # events in the paper's 40 realizations); θ = 45°, grains and walls e = 0.5, μ = 0.8
+    0.027: (4.50, 261),
+    0.029: (6.45, 124),
+    0.031: (8.00, 48),
+    0.033: (10.89, 26),
+    0.035: (12.53, 8),
+}
+TABLE_3_REALIZATIONS = 40
+
 TABLE_4_SCENE = {"wall_angle": 45.0, "restitution": 0.5, "friction": 0.8,
                  "wall_restitution": 0.5, "wall_friction": 0.8}
 
@@ -75,7 +86,8 @@ def rows_of(table: int) -> list[dict]:
                 for o, t in TABLE_2]
     if table == 4:
         return [{"label": f"D = {o['outlet_width'] * 100:.1f} cm",
-                 "overrides": {**TABLE_4_SCENE, **o}, "published": t, "paper_realizations": n}
+                 "overrides": {**TABLE_4_SCENE, **o}, "published": t, "paper_realizations": n,
+                 "paper_outlet_width": o["outlet_width"]}
                 for o, t, n in TABLE_4]
     raise ValueError(f"--table: the paper's tables here are 2 and 4, got {table!r}")
 
@@ -90,15 +102,71 @@ def run_one(overrides: dict, seed: int, cache: str) -> dict:
     except KernelError as exc:  # one lost run, reported, not the whole table
         return {"seed": seed, "status": f"failed ({exc.cause})", "error": str(exc),
                 "empty_time": math.nan, "mass_flux": math.nan, "n_jams": 0, "shakes": 0,
+                "survival_time": [], "shake_interval": [], "final_flow_time": 0.0,
+                "flowing_time": 0.0,
                 "shaking_time": math.nan, "total_mass": math.nan,
                 "packing_fraction": math.nan, "wall_time": math.nan}
+    from campaign.schema import shake_intervals
+
     mass = scene.grain_mass(res.grain_diameter)
+    between_shakes, _ = shake_intervals(res.shake_start, res.shakes, scene.shake_period)
+    final = float(res.final_flow_time)
     return {"seed": seed, "status": res.status, "empty_time": float(res.empty_time),
             "mass_flux": float(res.mass_flux),
-            "n_jams": int(res.n_jams), "shakes": int(np.sum(res.shakes)),
+            "n_jams": int(res.n_jams), "shakes": int(len(res.shake_start)),
             "shaking_time": float(res.shaking_time),
+            "survival_time": [float(v) for v in res.survival_time],
+            "shake_interval": [float(v) for v in between_shakes],
+            "final_flow_time": final,
+            "flowing_time": float(np.sum(res.survival_time) + final),
             "total_mass": float(mass.sum()), "packing_fraction": float(res.packing_fraction),
             "wall_time": float(res.wall_time + res.settle_wall_time)}
+
+
+def jam_statistics(runs: list[dict], outlet_width: float) -> dict:
+    """Jam counts and mean survival times of a row's runs in each counting convention, against
+    Table 3 where it has the row's D: jams per realization with its exact Poisson (Garwood)
+    95 % interval, the exact conditional test of equal rates per realization against the
+    paper's count in its 40 realizations, and jams per second of flow."""
+    from scipy import stats
+
+    ok = [r for r in runs if "error" not in r]
+    n = len(ok)
+    jams = sum(r["n_jams"] for r in ok)
+    shakes = sum(r["shakes"] for r in ok)
+    flowing = sum(r["flowing_time"] for r in ok)
+    between_jams = [t for r in ok for t in r["survival_time"]]
+    between_shakes = [t for r in ok for t in r["shake_interval"]]
+    finals = [r["final_flow_time"] for r in ok if r["final_flow_time"] > 0]
+
+    def mean(values):
+        return float(np.mean(values)) if values else math.nan
+
+    low, high = ((stats.chi2.ppf(0.025, 2 * jams) / 2 if jams else 0.0),
+                 stats.chi2.ppf(0.975, 2 * jams + 2) / 2)
+    out = {"realizations": n, "jams": jams, "shakes": shakes, "flowing_time": flowing,
+           "jams_per_realization": jams / n if n else math.nan,
+           "jams_per_realization_low": low / n if n else math.nan,
+           "jams_per_realization_high": high / n if n else math.nan,
+           "shakes_per_realization": shakes / n if n else math.nan,
+           "jams_per_second": jams / flowing if flowing > 0 else math.nan,
+           "mean_survival_algebraic": mean(between_jams),
+           "mean_survival_with_final": mean(between_jams + finals),
+           "mean_survival_shakes": mean(between_shakes),
+           "mean_survival_shakes_with_final": mean(between_shakes + finals)}
+    published = TABLE_3.get(round(outlet_width, 4)) if math.isfinite(outlet_width) else None
+    if published is not None and n:
+        survival, count = published
+        out["published_mean_survival"] = survival
+        out["published_jams_per_realization"] = count / TABLE_3_REALIZATIONS
+        for key in ("jams", "shakes"):
+            # Equal rates per realization: given the total, our count is binomial with the
+            # share of realizations that are ours.
+            total = out[key] + count
+            out[f"{key}_rate_ratio"] = (out[key] / n) / (count / TABLE_3_REALIZATIONS)
+            out[f"{key}_rate_pvalue"] = float(stats.binomtest(
+                out[key], total, n / (n + TABLE_3_REALIZATIONS)).pvalue) if total else 1.0
+    return out
 
 
 def summarise(row: dict, runs: list[dict]) -> dict:
@@ -117,6 +185,8 @@ def summarise(row: dict, runs: list[dict]) -> dict:
             "n_jams_mean": float(np.mean([r["n_jams"] for r in runs])),
             "not_emptied": int(len(empty) - len(finite)),
             "failed": int(sum("error" in r for r in runs)),
+            # Against the paper's row, also where --set gives the scene another opening.
+            "jam_statistics": jam_statistics(runs, row.get("paper_outlet_width", math.nan)),
             "runs": runs}
 
 
@@ -258,6 +328,23 @@ def main(argv=None) -> int:
         sd = f" ± {e['empty_time_sd']:.2f}" if math.isfinite(e["empty_time_sd"]) else ""
         print(f"{e['label']:22s} {e['published']:8.2f} {e['empty_time_mean']:8.2f}{sd:8s} "
               f"{100 * e['difference']:+6.1f}% {e['mass_flux_mean']:10.4f} {e['n_jams_mean']:5.1f}")
+    with_table_3 = [e for e in table if "published_mean_survival" in e["jam_statistics"]]
+    if with_table_3:
+        print("Table 3 (jams and survival; survival means in s, algebraic: between jams | "
+              "with the final interval | between shakes | between shakes with the final)")
+        print(f"{'row':12s} {'jams/real. (95 %)':>22s} {'paper':>6s} {'p':>6s} "
+              f"{'shakes/real.':>12s} {'p':>6s} {'jams/s':>7s} {'survival here':>27s} "
+              f"{'paper':>6s}")
+        for e in with_table_3:
+            j = e["jam_statistics"]
+            means = " ".join(f"{j[k]:6.2f}" for k in (
+                "mean_survival_algebraic", "mean_survival_with_final", "mean_survival_shakes",
+                "mean_survival_shakes_with_final"))
+            print(f"{e['label']:12s} {j['jams_per_realization']:6.2f} "
+                  f"({j['jams_per_realization_low']:5.2f}-{j['jams_per_realization_high']:5.2f}) "
+                  f"{j['published_jams_per_realization']:6.2f} {j['jams_rate_pvalue']:6.3f} "
+                  f"{j['shakes_per_realization']:12.2f} {j['shakes_rate_pvalue']:6.3f} "
+                  f"{j['jams_per_second']:7.3f} {means} {j['published_mean_survival']:6.2f}")
     if args.plot:
         plot(table, args.table, args.plot, _title(args.table, seeds, args.set))
     if args.json:

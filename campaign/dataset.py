@@ -110,6 +110,10 @@ def build_dataset(store: Store, grid: Grid):
             jams[key].append(a[key])
         shakes["shake_task"].append(np.full(a["shake_start"].size, k, dtype=np.int64))
         shakes["shake_start"].append(a["shake_start"])
+        interval, repeat = schema.shake_intervals(a["shake_start"], a["shakes"],
+                                           points[tasks[k].point].scene_dict["shake_period"])
+        shakes["shake_interval"].append(interval)
+        shakes["shake_repeat"].append(repeat.astype(np.int64))
         series.append((k, a["sample_time"], a["grains_remaining"]))
         if record.fields is not None:
             fields[k] = record.fields

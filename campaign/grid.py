@@ -217,13 +217,16 @@ def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
 
     ``rim_angle`` is left out where it builds nothing (no rim, or walls no steeper than it), so
     that the tasks of campaigns begun before the rim could bend keep their ids where their
-    walls are the same."""
+    walls are the same. ``shake_stalls`` is left out at False, the monitor's behaviour before
+    the key existed, for the same reason."""
     from kernel.scene import walls_bend_at_rim
 
     out = {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
     if "rim_angle" in out and not walls_bend_at_rim(out["rim_length"], out["wall_angle"],
                                                     out["rim_angle"]):
         del out["rim_angle"]
+    if not out.get("shake_stalls", True):  # the monitor's behaviour before the key existed
+        del out["shake_stalls"]
     return out
 
 

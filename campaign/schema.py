@@ -185,13 +185,22 @@ VARIABLES: dict[str, Variable] = {
     "detection_time": Variable(("jam",), "f8", "s", "time the jam was detected"),
     "survival_time": Variable(("jam",), "f8", "s", "flowing time from the previous unjam (or "
                                                    "opening) to the jam"),
-    "shakes": Variable(("jam",), "i8", "1", "shakes the jam took (max_shakes for the last jam "
-                                            "of an unjammable run)"),
+    "shakes": Variable(("jam",), "i8", "1", "shakes the jam took, counted as each starts (so "
+                                            "also those of a last jam during whose shakes the "
+                                            "hopper emptied; max_shakes for the last jam of an "
+                                            "unjammable run)"),
     "jam_grains_remaining": Variable(("jam",), "i8", "1", "grains in the system when the jam "
                                                           "began"),
     # shake
     "shake_task": Variable(("shake",), "i8", "1", "index on task of the shake's task"),
     "shake_start": Variable(("shake",), "f8", "s", "start time of the shake"),
+    "shake_interval": Variable(("shake",), "f8", "s", "time from the end of the previous "
+                               "shake (or the opening) to this shake's start, shaking "
+                               "excluded: the survival time counted between shakes, the "
+                               "monitor's detection lag included"),
+    "shake_repeat": Variable(("shake",), "i8", "1", "1 if the shake repeats one of the same "
+                             "jam (the flow had not started again), 0 if it is the jam's "
+                             "first"),
     # N(t)
     "sample_time": Variable(("sample_time",), "f8", "s", "time since the outlet opened",
                             coordinate=True, attrs={"axis": "T"}),
@@ -251,6 +260,8 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
     "shake_direction": (None, "direction of the shake (vertical or horizontal)"),
     "shake_profile": (None, "wall displacement profile of one shake (smooth or sine)"),
     "max_shakes": ("1", "shakes tried on one jam before the run counts as unjammable"),
+    "shake_stalls": ("1", "1 if a stall (no flow, nothing over the opening) is shaken like a "
+                          "jam, 0 if it ends the run"),
     "sample_interval": ("s", "N(t) sample interval"),
     "fields": ("1", "coarse-grained fields recorded (1) or not (0)"),
     "field_window": ("s", "coarse-graining time window"),
@@ -292,6 +303,35 @@ JAM_INPUTS = tuple(name for name, v in VARIABLES.items() if v.dims == ("jam",))
 SHAKE_INPUTS = tuple(name for name, v in VARIABLES.items() if v.dims == ("shake",))
 FIELD_INPUTS = ("x_edges", "y_edges", "field_windows") + tuple(
     f"{q}_{s}" for q in FIELD_QUANTITIES for s in ("mean", "std"))
+
+
+def shake_intervals(shake_start, shakes, shake_period):
+    """The survival intervals of one realization counted between shakes, the paper's "time
+    between two consecutive jams/shakes": for each shake, the time from the end of the shake
+    before it (or the opening) to its start, s, shaking excluded; and whether the shake
+    repeats one of the same jam (the flow had not started again).
+
+    Parameters
+    ----------
+    shake_start : ndarray [n_shakes]
+        Start time of each shake, s, in order.
+    shakes : ndarray [n_jams]
+        Shakes each jam took, in order (their sum is n_shakes).
+    shake_period : float
+        Duration of one shake, s.
+
+    Returns
+    -------
+    (interval, repeat) : ndarray [n_shakes] float, ndarray [n_shakes] bool
+        The interval ended by each shake includes the monitor's detection lag (the jam's
+        survival time plus up to t_check for a jam's first shake; about t_check for a repeat).
+    """
+    shake_start = np.asarray(shake_start, dtype=float)
+    ends = np.concatenate(([0.0], shake_start[:-1] + shake_period))
+    repeat = np.ones(shake_start.size, dtype=bool)
+    first = np.cumsum(np.concatenate(([0], np.asarray(shakes, dtype=np.int64))))[:-1]
+    repeat[first[first < shake_start.size]] = False
+    return shake_start - ends, repeat
 
 
 def sample_times(interval: float, latest: float) -> np.ndarray:

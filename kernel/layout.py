@@ -63,7 +63,8 @@ I_FIELD_NX = 12
 I_FIELD_NY = 13
 I_LID = 14          # 1: lid closed (settling): no exits, no monitor
 I_SHAKE_PROFILE = 15  # 0 smooth (A sin²(π s/T)), 1 sine (A sin(2π s/T))
-N_IPRM = 16
+I_SHAKE_STALLS = 16   # 1: a stall (no flow, nothing over the opening) is shaken like a jam
+N_IPRM = 17
 
 GEAR4 = 0
 VERLET = 1

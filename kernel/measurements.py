@@ -36,14 +36,17 @@ def field_maps(st: S.State) -> dict:
     return out
 
 
-def blocked_intervals(jam_time, shakes, shake_start, shake_period, end_time):
+def blocked_intervals(jam_time, shakes, shake_start, shake_period, end_time,
+                      ended_in_jam=False):
     """[k, 2] intervals during which the flow was stopped: from each jam's start to the end of
-    the last shake it took (or to the end of the run)."""
+    the last shake it took, or to the end of the run for the last jam when the run ended
+    before its flow started again (``ended_in_jam``; a jam with no shake is always so)."""
     out = []
     s = 0
-    for start, n_shakes in zip(jam_time, shakes):
+    last = len(jam_time) - 1
+    for k, (start, n_shakes) in enumerate(zip(jam_time, shakes)):
         n_shakes = int(n_shakes)
-        if n_shakes == 0 or s + n_shakes > len(shake_start):
+        if n_shakes == 0 or s + n_shakes > len(shake_start) or (ended_in_jam and k == last):
             out.append((start, end_time))
             break
         s += n_shakes

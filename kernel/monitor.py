@@ -88,9 +88,11 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
     if phase == L.FLOWING:
         if t - fs[L.F_LAST_OCCUPIED] >= check_time:
             jam_start = fs[L.F_LAST_OCCUPIED]
-            if above_count == 0:
+            if above_count == 0 and iprm[L.I_SHAKE_STALLS] == 0:
                 # Nothing rests over the opening: no arch holds the flow back, the grains left
-                # cannot reach the outlet (e.g. the remnants on a flat floor).
+                # cannot reach the outlet (e.g. the remnants on a flat floor). With
+                # shake_stalls the stall is shaken like a jam instead, as the paper's monitor,
+                # which sees only the empty region, would.
                 fs[L.F_FINAL_FLOW] = jam_start - fs[L.F_FLOW_START]
                 return L.STALLED
             k = ist[L.S_N_JAMS]
@@ -103,6 +105,9 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
             fs[L.F_FINAL_FLOW] = 0.0
             if iprm[L.I_SHAKING] == 0:
                 return L.JAMMED
+            # The jam's shake count is written as each shake starts, so that it is right
+            # also when the hopper empties during the shakes.
+            jam_i[k, 0] = 1
             ist[L.S_PHASE] = L.SHAKING
             ist[L.S_SHAKES_THIS] = 1
             fs[L.F_SHAKE_START] = t
@@ -119,7 +124,6 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
         # loose may still be falling through the region below it and do not count.
         k = ist[L.S_N_JAMS] - 1
         if in_hopper < ist[L.S_HOPPER_AT_CHECK]:
-            jam_i[k, 0] = ist[L.S_SHAKES_THIS]
             ist[L.S_PHASE] = L.FLOWING
             fs[L.F_FLOW_START] = fs[L.F_CHECK_START]
             # The grain that just passed the outlet is the flow, even while it is still slower
@@ -128,9 +132,10 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
             fs[L.F_LAST_OCCUPIED] = t
         elif t - fs[L.F_CHECK_START] >= check_time:
             if ist[L.S_SHAKES_THIS] >= iprm[L.I_MAX_SHAKES]:
-                jam_i[k, 0] = ist[L.S_SHAKES_THIS]
-                return L.UNJAMMABLE
+                # A shaken stall that the shakes did not end: still nothing over the opening.
+                return L.STALLED if above_count == 0 else L.UNJAMMABLE
             ist[L.S_SHAKES_THIS] += 1
+            jam_i[k, 0] = ist[L.S_SHAKES_THIS]
             ist[L.S_PHASE] = L.SHAKING
             fs[L.F_SHAKE_START] = t
             shake_log[ist[L.S_N_SHAKES]] = t

@@ -98,6 +98,7 @@ class RunResult:
     shakes: np.ndarray
     jam_grains_remaining: np.ndarray
     final_flow_time: float
+    ended_in_jam: bool
     shake_start: np.ndarray
     exit_time: np.ndarray
     grain_diameter: np.ndarray
@@ -385,8 +386,12 @@ class Realization:
         exit_time = st["exit_time"].copy()
         empty_time = end_time - shaking_time if self.status == "empty" else math.nan
         mass = scene.grain_mass(st["grain_diameter"])
+        # The flow had not started again after the last jam: it was still being shaken or
+        # checked, had no shaking, or could not be unjammed.
+        ended_in_jam = bool(n_jams > 0 and (ist[L.S_PHASE] != L.FLOWING
+                                            or self.status in ("jammed", "unjammable")))
         blocked = blocked_intervals(jam_f[:, 0], jam_i[:, 0], shake_start, scene.shake_period,
-                                     end_time)
+                                     end_time, ended_in_jam)
         n_steps = int(ist[L.S_STEP])
         grain_steps = int(ist[L.S_GRAIN_STEPS])
         return RunResult(
@@ -394,7 +399,8 @@ class Realization:
             jam_time=jam_f[:, 0].copy(), detection_time=jam_f[:, 1].copy(),
             survival_time=jam_f[:, 2].copy(), shakes=jam_i[:, 0].copy(),
             jam_grains_remaining=jam_i[:, 1].copy(),
-            final_flow_time=float(fs[L.F_FINAL_FLOW]), shake_start=shake_start,
+            final_flow_time=float(fs[L.F_FINAL_FLOW]), ended_in_jam=ended_in_jam,
+            shake_start=shake_start,
             exit_time=exit_time, grain_diameter=st["grain_diameter"].copy(),
             sample_time=sample_time, grains_remaining=st["samples"][:n_samples].copy(),
             empty_time=empty_time, end_time=end_time, shaking_time=shaking_time,
@@ -460,6 +466,18 @@ class Realization:
         if st["prm"].shape[0] != L.N_PRM:
             raise ValueError(f"{path}: checkpoint holds {st['prm'].shape[0]} float parameters, "
                              f"this version has {L.N_PRM}: it was written by another version")
+        if st["iprm"].shape[0] == L.I_SHAKE_STALLS:
+            # Written before stalls could be shaken: a stall ends the run, as it did then.
+            st["iprm"] = np.append(st["iprm"], np.int64(0))
+        if st["iprm"].shape[0] != L.N_IPRM:
+            raise ValueError(f"{path}: checkpoint holds {st['iprm'].shape[0]} integer "
+                             f"parameters, this version has {L.N_IPRM}: it was written by "
+                             "another version")
+        ist, n_jams = st["ist"], int(st["ist"][L.S_N_JAMS])
+        if n_jams and ist[L.S_PHASE] != L.FLOWING:
+            # Checkpoints from before the count was written as each shake starts hold 0 for a
+            # jam still being shaken.
+            st["jam_i"][n_jams - 1, 0] = max(st["jam_i"][n_jams - 1, 0], ist[L.S_SHAKES_THIS])
         run.state = st
         run.phase = str(attrs["phase"])
         run.status = str(attrs["status"])

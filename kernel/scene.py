@@ -222,6 +222,14 @@ class Scene:
     speed 2πA/T (the profile before issue 9, kept for comparison)."""
     max_shakes: int = 20
     """Shakes tried on one jam before the run ends with status "unjammable"."""
+    shake_stalls: bool = False
+    """What the monitor does with a stall: no grain through the region below the outlet for
+    t_check and none resting over the opening (the last grains lie on the walls, out of the
+    outlet's reach; the remnants on a flat floor). False: the run ends "stalled", no jam is
+    logged (a stall is no arch, so not a clog). True: it is logged and shaken like a jam, as
+    the paper's monitor, which sees only the empty region, would; if max_shakes do not start
+    the flow again and still nothing rests over the opening, the run ends "stalled"
+    (docs/model.md, "Jams and shakes")."""
     sample_interval: float = 0.01
     """Interval at which the number of grains in the hopper, N(t), is sampled, s."""
     fields: bool = False

@@ -118,6 +118,7 @@ def parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.n
     iprm[L.I_SHAKE_PROFILE] = 0 if scene.shake_profile == "smooth" else 1
     iprm[L.I_FIELDS] = int(scene.fields and not lid_closed)
     iprm[L.I_MAX_SHAKES] = scene.max_shakes
+    iprm[L.I_SHAKE_STALLS] = int(scene.shake_stalls)
     iprm[L.I_NCX] = math.ceil(2 * x_hi / cell)
     iprm[L.I_NCY] = math.ceil((y_hi - y_lo) / cell)
     iprm[L.I_WNCX] = math.ceil(2 * x_hi / wcell)

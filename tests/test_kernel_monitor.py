@@ -187,3 +187,70 @@ def test_a_checkpoint_from_before_the_fall_speed_loads_with_it(tmp_path):
         f["prm"] = prm[:L.P_FALL_SPEED - 1]
     with pytest.raises(ValueError, match="float parameters"):
         Realization.load_checkpoint(path)
+
+
+def _detect_a_jam(scene, prm, iprm, fs, ist, jam_f, jam_i, shake_log, above=1):
+    """Step the monitor from a flow that stops at t = 0.1 s until it acts; the time and status."""
+    dt = scene.time_step
+    for step in range(1, int(0.5 / dt)):
+        t = step * dt
+        region = 1 if t <= 0.1 else 0
+        status = jam_monitor(t, region, above, 500, 900, prm, iprm, fs, ist, jam_f, jam_i,
+                             shake_log)
+        if status != L.RUNNING or ist[L.S_PHASE] != L.FLOWING:
+            return t, status
+    raise AssertionError("the monitor never acted")
+
+
+def test_a_jams_shakes_are_counted_as_each_starts():
+    """The count of a jam's shakes is written when each shake starts, so a hopper that empties
+    during the shakes of its last jam keeps them (before, that jam recorded 0: a θ = 30°,
+    D = 2.7 cm discharge logged 25 shake starts while its per-jam counts summed to 6)."""
+    scene = SCENE.replace(shaking=True)
+    prm, iprm, fs, ist, jam_f, jam_i, shake_log = _monitor_arrays(scene)
+    t, status = _detect_a_jam(scene, prm, iprm, fs, ist, jam_f, jam_i, shake_log)
+    assert status == L.RUNNING and ist[L.S_PHASE] == L.SHAKING
+    assert jam_i[0, 0] == 1  # the first shake is counted as it starts
+    dt = scene.time_step
+    # The shake ends, the check finds no grain gone from the hopper: a second shake.
+    while ist[L.S_N_SHAKES] < 2:
+        t += dt
+        jam_monitor(t, 0, 1, 500, 900, prm, iprm, fs, ist, jam_f, jam_i, shake_log)
+    assert jam_i[0, 0] == 2 and ist[L.S_PHASE] == L.SHAKING
+    # The flow starts again after it: the count stays.
+    while ist[L.S_PHASE] != L.CHECKING:
+        t += dt
+        jam_monitor(t, 0, 1, 500, 900, prm, iprm, fs, ist, jam_f, jam_i, shake_log)
+    jam_monitor(t + dt, 0, 1, 499, 900, prm, iprm, fs, ist, jam_f, jam_i, shake_log)
+    assert ist[L.S_PHASE] == L.FLOWING and jam_i[0, 0] == 2
+
+
+@pytest.mark.parametrize("shake_stalls", [False, True])
+def test_a_stall_ends_the_run_or_is_shaken_like_a_jam(shake_stalls):
+    """No flow and nothing over the opening: without shake_stalls the run ends "stalled" and
+    no jam is logged; with it (the paper's monitor, which sees only the empty region) the
+    stall is logged and shaken, and when max_shakes do not start the flow the run still ends
+    "stalled", not "unjammable"."""
+    scene = SCENE.replace(shaking=True, max_shakes=3, shake_stalls=shake_stalls)
+    prm, iprm, fs, ist, jam_f, jam_i, shake_log = _monitor_arrays(scene)
+    iprm[L.I_SHAKE_STALLS] = int(shake_stalls)
+    t, status = _detect_a_jam(scene, prm, iprm, fs, ist, jam_f, jam_i, shake_log, above=0)
+    if not shake_stalls:
+        assert status == L.STALLED and ist[L.S_N_JAMS] == 0 and ist[L.S_N_SHAKES] == 0
+        return
+    assert status == L.RUNNING and ist[L.S_N_JAMS] == 1 and ist[L.S_PHASE] == L.SHAKING
+    dt = scene.time_step
+    while status == L.RUNNING:
+        t += dt
+        status = jam_monitor(t, 0, 0, 500, 900, prm, iprm, fs, ist, jam_f, jam_i, shake_log)
+    assert status == L.STALLED and ist[L.S_N_SHAKES] == 3 and jam_i[0, 0] == 3
+
+
+def test_a_scene_with_shaken_stalls_sets_the_monitors_flag():
+    from kernel.geometry import build_hopper
+    from kernel.state import parameters
+
+    for value in (False, True):
+        scene = SCENE.replace(shake_stalls=value)
+        _, iprm = parameters(scene, build_hopper(scene, 0.1), lid_closed=False)
+        assert iprm[L.I_SHAKE_STALLS] == int(value)
