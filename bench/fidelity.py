@@ -124,6 +124,19 @@ CANDIDATES = {
         "μ_w = 0 except on the wall particles within 1.6 cm of a rim centre (μ = 0.8 there)",
         overrides={"wall_friction": 0.0, "rim_length": 0.016, "rim_friction": 0.8,
                    "rim_particle_spacing": 1.0}),
+    "default_rim": Candidate(
+        "the calibrated rim of commit a46939a: 2.4 cm of frictionless, half-spaced wall "
+        "particles at each edge, steep walls bent to 47.5° (new packing)",
+        overrides={"rim_length": 0.024, "rim_friction": 0.0, "rim_particle_spacing": 0.5,
+                   "rim_angle": 47.5}, same_packing=False),
+    "rim_friction_0.4": Candidate(
+        "the calibrated rim's geometry with μ = 0.4 on it (new packing)",
+        overrides={"rim_length": 0.024, "rim_friction": 0.4, "rim_particle_spacing": 0.5,
+                   "rim_angle": 47.5}, same_packing=False),
+    "shake_half": Candidate("shake amplitude halved (2.5 mm)",
+                            overrides={"shake_amplitude": 0.0025}),
+    "shake_double": Candidate("shake amplitude doubled (1 cm)",
+                              overrides={"shake_amplitude": 0.01}),
     "wall_frictionless": Candidate("μ_w = 0", overrides={"wall_friction": 0.0}),
     "wall_friction_0.4": Candidate("μ_w = 0.4", overrides={"wall_friction": 0.4}),
     "wall_restitution_0.9": Candidate("e_w = 0.9", overrides={"wall_restitution": 0.9}),
@@ -180,8 +193,13 @@ def measure_one(overrides: dict, seed: int, t_start: float, t_end: float, cache:
     lost = sum(max(0.0, min(b, t_end) - max(a, t_start)) for a, b in blocked)
     left = (res.exit_time >= t_start) & (res.exit_time < t_end)
     span = t_end - t_start - lost
+    jam_time = np.asarray(res.jam_time, dtype=float)
+    shake_start = np.asarray(res.shake_start, dtype=float)
     return {"flux": float(mass[left].sum() / span) if span > 0 else math.nan,
             "exits": int(left.sum()), "jams": int(res.n_jams), "stopped_time": float(lost),
+            "jams_in_window": int(((jam_time >= t_start) & (jam_time < t_end)).sum()),
+            "shakes_in_window": int(((shake_start >= t_start) & (shake_start < t_end)).sum()),
+            "flowing_time": float(max(span, 0.0)),
             "packing_fraction": float(res.packing_fraction), "status": res.status,
             "wall_time": float(res.wall_time + res.settle_wall_time)}
 
@@ -189,6 +207,7 @@ def measure_one(overrides: dict, seed: int, t_start: float, t_end: float, cache:
 def failed_row(message: str) -> dict:
     """The row of a run that did not finish: no flux, the reason kept."""
     return {"flux": math.nan, "exits": 0, "jams": 0, "stopped_time": 0.0,
+            "jams_in_window": 0, "shakes_in_window": 0, "flowing_time": 0.0,
             "packing_fraction": math.nan, "status": "failed", "error": message,
             "wall_time": 0.0}
 
@@ -267,7 +286,10 @@ def summary(rows: list[dict]) -> list[dict]:
     for name in names:
         entry = {"candidate": name, "description": CANDIDATES[name].description}
         for w in widths:
-            flux = [r["flux"] for r in rows if r["candidate"] == name and r["outlet_width"] == w]
+            mine = [r for r in rows if r["candidate"] == name and r["outlet_width"] == w]
+            flux = [r["flux"] for r in mine]
+            if mine:
+                entry.update(jam_rate(mine, f"{w * 100:.1f}cm"))
             if flux:
                 entry[f"flux_{w * 100:.1f}cm"] = float(np.mean(flux))
                 entry[f"sd_{w * 100:.1f}cm"] = float(np.std(flux, ddof=1)) if len(flux) > 1 \
@@ -279,6 +301,21 @@ def summary(rows: list[dict]) -> list[dict]:
                 entry["flux_ratio"] = entry[hi] / entry[lo]
         out.append(entry)
     return out
+
+
+def jam_rate(rows: list[dict], tag: str) -> dict:
+    """Jams per second of flow over the window, pooled over ``rows`` (seeds), with its exact
+    (Garwood) 95 % interval, and shakes per jam: the clogging side of a candidate."""
+    from analysis.glm import garwood_interval
+
+    jams = sum(r.get("jams_in_window", 0) for r in rows)
+    shakes = sum(r.get("shakes_in_window", 0) for r in rows)
+    flowing = sum(r.get("flowing_time", 0.0) for r in rows)
+    rate, low, high = (float(v) for v in garwood_interval(jams, flowing)) if flowing > 0 \
+        else (math.nan,) * 3
+    return {f"jams_{tag}": jams, f"flowing_time_{tag}": flowing, f"jam_rate_{tag}": rate,
+            f"jam_rate_low_{tag}": low, f"jam_rate_high_{tag}": high,
+            f"shakes_per_jam_{tag}": shakes / jams if jams else math.nan}
 
 
 def plot(table: list[dict], path: str, title: str) -> None:
@@ -378,6 +415,14 @@ def main(argv=None) -> int:
                  if k.startswith("change_")]
         ratio = entry.get("flux_ratio", math.nan)
         print(f"{entry['candidate']:26s} " + "  ".join(cells) + f"  V(D_max)/V(D_min) {ratio:.2f}")
+        for w in widths:
+            tag = f"{w * 100:.1f}cm"
+            if f"jams_{tag}" in entry:
+                print(f"{'':26s} D = {tag}: {entry[f'jams_{tag}']} jams in "
+                      f"{entry[f'flowing_time_{tag}']:.1f} s of flow, "
+                      f"{entry[f'jam_rate_{tag}']:.3f} jams/s "
+                      f"(95 % {entry[f'jam_rate_low_{tag}']:.3f}–{entry[f'jam_rate_high_{tag}']:.3f}), "
+                      f"{entry[f'shakes_per_jam_{tag}']:.2f} shakes/jam")
     if args.plot:
         plot(table, args.plot, f"θ = {args.wall_angle:g}°, N = {args.n_grains}, flux over "
              f"t = {t_start:g}–{t_end:g} s after opening, seeds {args.seeds}")

@@ -126,3 +126,18 @@ def test_a_candidate_that_fails_is_a_row_not_the_end_of_the_study(monkeypatch, t
     assert table["base"]["flux_2.7cm"] == pytest.approx(0.055)
     assert table["base"]["flux_4.5cm"] == pytest.approx(0.0575)
     assert table["small_walls"]["change_4.5cm"] == pytest.approx(0.055 / 0.0575 - 1.0)
+
+
+def test_fidelity_jam_rate_pools_the_seeds_per_second_of_flow():
+    """bench.fidelity's clogging side: jams over seconds of flow, pooled over the seeds, with
+    the exact Poisson interval (29 jams in 76 s: 0.382 /s, 95 % 0.256-0.548)."""
+    rows = [{"jams_in_window": n, "shakes_in_window": 2 * n, "flowing_time": 19.0}
+            for n in (6, 2, 10, 11)]
+    out = fidelity.jam_rate(rows, "2.7cm")
+    assert out["jams_2.7cm"] == 29 and out["flowing_time_2.7cm"] == 76.0
+    assert out["jam_rate_2.7cm"] == pytest.approx(29 / 76)
+    assert out["jam_rate_low_2.7cm"] == pytest.approx(0.2556, abs=2e-3)
+    assert out["jam_rate_high_2.7cm"] == pytest.approx(0.5480, abs=2e-3)
+    assert out["shakes_per_jam_2.7cm"] == 2.0
+    none = fidelity.jam_rate([{"jams_in_window": 0, "flowing_time": 0.0}], "x")
+    assert math.isnan(none["jam_rate_x"]) and math.isnan(none["shakes_per_jam_x"])
