@@ -7,6 +7,9 @@
                        [--status-file FILE] [--target-statistics S,S] [--target-error E]
                        [--budget-core-hours H] [--max-realizations N] ...
     campaign plan GRID.toml [--ranks N] [--tasks] [--rate GRAIN_STEPS_PER_S]
+    campaign calibrate FILE.toml [--output DIR] [--fresh] [--deadline WHEN] [--no-report]
+                                          fit scene parameters to measured statistics in
+                                          waves of campaigns (campaign.calibrate)
     campaign status OUTPUT
     campaign gather OUTPUT
     campaign report OUTPUT [--confidence C] [--seed S] [--field-maps N] [--resamples N] ...
@@ -31,7 +34,7 @@ import argparse
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("plan", "status", "gather", "report", "bench", "bench-ensemble", "converge",
+SUBCOMMANDS = ("plan", "calibrate", "status", "gather", "report", "bench", "bench-ensemble", "converge",
                "crosscheck", "warm", "show", "movie", "export", "run")
 # Subcommands that hand their arguments to a kernel module's main() untouched.
 PASS_THROUGH = {"bench": "bench.speed", "converge": "bench.work_precision",
@@ -74,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     command = argv[0] if argv[0] in SUBCOMMANDS else "run"
     rest = argv[1:] if command in SUBCOMMANDS and argv[0] == command else argv
     try:
-        return {"run": _run, "plan": _plan, "status": _status, "gather": _gather,
+        return {"run": _run, "plan": _plan, "calibrate": _calibrate, "status": _status, "gather": _gather,
                 "report": _report, "bench-ensemble": _bench_ensemble,
                 "warm": _warm, "show": _view, "movie": _view,
                 "export": _view}[command](rest, argv)
@@ -235,6 +238,10 @@ def _plan(args: list[str], argv: list[str]) -> int:
         if value is not None and not value > 0:
             print(f"campaign plan: error: {name} must be positive, got {value}", file=sys.stderr)
             return 2
+    from campaign.calibrate import is_calibration
+
+    if is_calibration(ns.grid):
+        return _plan_calibration(ns)
     grid, code = _load_or_exit(ns.grid, target_overrides(ns))
     if grid is None:
         return code
@@ -247,6 +254,62 @@ def _plan(args: list[str], argv: list[str]) -> int:
         print(f"campaign plan: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def _plan_calibration(ns) -> int:
+    """``campaign plan`` of a calibration file: its parameters, observations and cost."""
+    from campaign.calibrate import cost_lines, load_calibration
+    from campaign.grid import GridError
+
+    try:
+        cal = load_calibration(ns.grid, ns.output)
+    except GridError as exc:
+        print(f"campaign plan: error: {exc}", file=sys.stderr)
+        return 2
+    w = cal.waves
+    print(f"calibration {cal.settings.name}: output {cal.output}")
+    for p in cal.parameters:
+        print(f"  parameter {p.name}: {p.low:g} … {p.high:g} ({p.scale})")
+    for o in cal.observations:
+        print(f"  observation {o.name}: {o.value:.4g} ± {o.variance ** 0.5:.2g} {o.units}"
+              + (f", discrepancy {100 * o.discrepancy:g} %" if o.discrepancy else ""))
+    print(f"  waves: at most {w.max_waves}, {w.design_points} design points each, "
+          f"{w.realizations} realizations per point at each of {len(cal.scene_points)} scene "
+          f"points; cutoff {cal.cutoff:g}")
+    try:
+        print(cost_lines(cal, ns.ranks or 1, ns.rate))
+    except Exception as exc:
+        print(f"campaign plan: error: the cost estimate failed: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _calibrate(args: list[str], argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="campaign calibrate", description="Fit scene parameters "
+                                "to measured statistics by history matching, in waves of "
+                                "campaigns (mpirun -n N campaign calibrate FILE.toml; "
+                                "docs/calibration.md).")
+    p.add_argument("file", type=Path, help="calibration file (TOML)")
+    p.add_argument("--output", type=Path, help="output directory (overrides [campaign] output)")
+    p.add_argument("--fresh", action="store_true", help="start over: delete the waves")
+    p.add_argument("--deadline", metavar="WHEN", help="checkpoint and stop (exit 3, "
+                   "resumable) at WHEN, as for a campaign")
+    p.add_argument("--packing-cache", metavar="DIR", help="where settled packings are cached "
+                   "(default <output>/packings)")
+    p.add_argument("--no-report", action="store_true", help="write the summary, not the page")
+    ns = _parse(p, args)
+    if isinstance(ns, int):
+        return ns
+    from campaign.calibrate import calibrate
+    from campaign.run import parse_deadline
+
+    try:
+        deadline = None if ns.deadline is None else parse_deadline(ns.deadline)
+    except ValueError as exc:
+        print(f"campaign calibrate: error: {exc}", file=sys.stderr)
+        return 2
+    return calibrate(ns.file, output=ns.output, fresh=ns.fresh, deadline=deadline,
+                     packing_cache=ns.packing_cache, report=not ns.no_report, argv=tuple(argv))
 
 
 def _output_parser(prog: str, description: str) -> argparse.ArgumentParser:
