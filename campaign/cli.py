@@ -34,8 +34,8 @@ import argparse
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("plan", "calibrate", "status", "gather", "report", "bench", "bench-ensemble", "converge",
-               "crosscheck", "warm", "show", "movie", "export", "run")
+SUBCOMMANDS = ("plan", "status", "gather", "report", "calibrate", "bench", "bench-ensemble",
+               "converge", "crosscheck", "warm", "show", "movie", "export", "run")
 # Subcommands that hand their arguments to a kernel module's main() untouched.
 PASS_THROUGH = {"bench": "bench.speed", "converge": "bench.work_precision",
                 "crosscheck": "bench.crosscheck"}
