@@ -6,7 +6,11 @@ this session (a resumed campaign's earlier work would otherwise inflate them), i
 grain-steps running tasks report after each chunk, so they are live before any realization
 finishes. The ETA (:func:`eta`) divides the estimated cost still to run by the estimated cost
 done per second so far (both from ``kernel.estimate_cost``), so it is not fooled by
-longest-first order; before anything has been measured it is the estimate alone.
+longest-first order; before anything has been measured it is the estimate alone. Speeds and
+the ETA are measured from the first report of work (a chunk or a finished task), not from the
+start: the minutes the ranks spend compiling kernels and settling packings before it would
+otherwise read as a crawl (a first line of 10⁴ grain-steps/s and an ETA of 65 h, issue 25);
+until that report the line says "no speed yet".
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ cost of finished realizations and running chunks per second."""
 
 
 def eta(remaining_cost: float, ranks: int, elapsed: float, finished_cost: float = 0.0,
-        running_cost: float = 0.0, finished: int = 0) -> tuple[float, str]:
+        running_cost: float = 0.0, finished: int = 0,
+        baseline_cost: float = 0.0) -> tuple[float, str]:
     """Seconds to go and what they rest on (:data:`ESTIMATE`, :data:`SPEED`, :data:`MEASURED`).
 
     All costs are estimated core-seconds (``kernel.estimate_cost``). ``remaining_cost``: of the
@@ -45,9 +50,10 @@ def eta(remaining_cost: float, ranks: int, elapsed: float, finished_cost: float 
     computed in this session, i.e. their grain-steps at the estimate's reference rate. Before
     any realization finishes this is the remaining estimate over ``ranks`` times the observed
     speed ratio (reference rate × ranks / observed grain-steps/s); before any chunk, the
-    remaining estimate over ``ranks``.
+    remaining estimate over ``ranks``. ``baseline_cost``: the part of the finished and running
+    costs that was already done when ``elapsed`` began (the speed is that of the work since).
     """
-    done = finished_cost + running_cost
+    done = finished_cost + running_cost - baseline_cost
     left = max(remaining_cost - running_cost, 0.0)
     if done > 0 and elapsed > 0:
         return left / (done / elapsed), MEASURED if finished else SPEED
@@ -73,6 +79,10 @@ class Progress:
         self.running_total = 0
         self.running_cost = 0.0
         self.chunks = 0
+        self.baseline: tuple[float, int, float] | None = None
+        """(time, grain-steps, cost done) at the first report of work: speeds and the ETA are
+        measured from there, since until then the ranks compile kernels and settle packings,
+        and a rate over that time says nothing of the rate to come."""
         self.counts = {"done": 0, "running": 0, "failed": 0, "pending": total}
         self._width = 0
 
@@ -86,6 +96,12 @@ class Progress:
         self.running_cost += part - old
         self.running_steps[task_id] = (grain_steps, part)
         self.chunks += 1
+        self._start_clock()
+
+    def _start_clock(self) -> None:
+        if self.baseline is None:
+            self.baseline = (time.monotonic(), self.grain_steps(),
+                             self.session_cost + self.running_cost)
 
     def record(self, cost: float, grain_steps: int, task_id: str | None = None) -> None:
         """A task finished (done or failed) in this session; ``grain_steps``: of this attempt
@@ -97,25 +113,34 @@ class Progress:
         self.session_cost += cost
         self.remaining_cost = max(self.remaining_cost - cost, 0.0)
         self.session_grain_steps += grain_steps
+        self._start_clock()
 
     def grain_steps(self) -> int:
         """Grain-steps computed in this session: finished tasks and running tasks' chunks."""
         return self.session_grain_steps + self.running_total
 
     def line(self) -> str:
-        elapsed = max(time.monotonic() - self.started, 1e-9)
+        now = time.monotonic()
+        elapsed = max(now - self.started, 1e-9)
         c = self.counts
         rate = self.session_done / elapsed * 3600.0
-        seconds, basis = eta(self.remaining_cost, self.ranks, elapsed, self.session_cost,
-                             self.running_cost, self.session_done)
+        steps = self.grain_steps()
+        if self.baseline is None:
+            seconds, basis = eta(self.remaining_cost, self.ranks, elapsed)
+            speed = "no speed yet (compiling, settling)"
+        else:
+            t0, steps0, cost0 = self.baseline
+            working = max(now - t0, 1e-9)
+            seconds, basis = eta(self.remaining_cost, self.ranks, working, self.session_cost,
+                                 self.running_cost, self.session_done, cost0)
+            speed = f"{(steps - steps0) / working:.3g} grain-steps/s"
         if c["pending"] == 0 and c["running"] == 0:
             seconds, basis = 0.0, MEASURED
         when = (f"{_duration(seconds)}" if basis == MEASURED
                 else f"~{_duration(seconds)} ({basis})")
-        steps = self.grain_steps()
         return (f"{self.name}: {c['done']}/{self.total} done, {c['running']} running, "
                 f"{c['failed']} failed, {c['pending']} pending | {rate:.1f} realizations/h | "
-                f"ETA {when} | {steps / elapsed:.3g} grain-steps/s ({steps:.3g} so far)"
+                f"ETA {when} | {speed} ({steps:.3g} so far)"
                 f" | elapsed {_duration(elapsed)}")
 
     def tick(self, counts: dict[str, int], force: bool = False) -> None:

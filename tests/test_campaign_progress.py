@@ -50,13 +50,15 @@ def test_progress_line_moves_with_every_chunk_before_any_realization_finishes():
         progress.chunk("a", k * 1_000_000, cost=10.0)
         progress.chunk("b", k * 500_000, cost=10.0)
         progress.tick(counts, force=True)
-    lines = [LINE.search(line) for line in out.getvalue().splitlines()]
+    first, *rest = out.getvalue().splitlines()
+    # Before any work is reported the ranks compile and settle: no speed, the estimate's ETA.
+    assert "ETA ~20s (estimate) | no speed yet (compiling, settling) (0 so far)" in first
+    lines = [LINE.search(line) for line in rest]
     assert all(lines)
-    assert lines[0].group(5) == ESTIMATE and lines[0].group(4) == "20s"  # 40 core-s / 2
     so_far = [float(m.group(7)) for m in lines]
-    assert so_far == [0.0, 1.5e6, 3e6, 4.5e6, 6e6, 7.5e6]
-    assert all(m.group(5) == SPEED and m.group(3) == "~" for m in lines[1:])
-    assert all(float(m.group(6)) > 0 for m in lines[1:])
+    assert so_far == [1.5e6, 3e6, 4.5e6, 6e6, 7.5e6]
+    assert all(m.group(5) == SPEED and m.group(3) == "~" for m in lines)
+    assert all(float(m.group(6)) > 0 for m in lines)
     # A task that outruns its estimate counts at most its whole cost toward the ETA.
     progress.chunk("a", 50_000_000, cost=10.0)
     assert progress.running_cost == pytest.approx(10.0 + 2.5)
@@ -64,6 +66,28 @@ def test_progress_line_moves_with_every_chunk_before_any_realization_finishes():
     progress.record(10.0, 50_000_000, "a")
     assert progress.grain_steps() == 50_000_000 + 2_500_000
     assert progress.running_cost == pytest.approx(2.5)
+
+
+def test_speed_and_eta_leave_out_the_time_before_the_first_report(monkeypatch):
+    """Compiling and settling take minutes before the first chunk: the speed and the ETA
+    are those of the work since the first report, not diluted by that wait."""
+    import campaign.progress as cp
+
+    now = [0.0]
+    monkeypatch.setattr(cp.time, "monotonic", lambda: now[0])
+    out = io.StringIO()
+    progress = Progress("demo", 2, 200.0, interval=0.0, stream=out, tty=False, ranks=1,
+                        reference_rate=1e6)
+    counts = {"done": 0, "running": 1, "failed": 0, "pending": 1}
+    now[0] = 300.0  # five minutes of compiling and settling
+    progress.chunk("a", 1_000_000, cost=100.0)
+    now[0] = 310.0  # then 10 s at the estimate's own speed: 1e6 grain-steps/s
+    progress.chunk("a", 11_000_000, cost=100.0)
+    progress.tick(counts, force=True)
+    m = LINE.search(out.getvalue())
+    assert float(m.group(6)) == pytest.approx(1e6)
+    # 189 estimated core-seconds left at 1 core-s/s (timed from the start: 1h29m)
+    assert m.group(5) == SPEED and m.group(4) == "3m09s"
 
 
 def test_run_task_reports_every_chunk(tmp_path):
