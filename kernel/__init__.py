@@ -28,6 +28,13 @@ import llvmlite.binding as _llvm
 if _llvm.llvm_version_info >= (11,):
     _llvm.set_option("hopperflow", "-vectorize-memory-check-threshold=512")
 
+# Before any module with a cached kernel is imported (Numba fixes a function's cache directory
+# when it is defined): drop stale kernels, and under NUMBA_CACHE_DIR cache this source's own
+# side by side with other versions' (kernel.jitcache).
+from .jitcache import ensure_fresh as _ensure_fresh  # noqa: E402
+
+_ensure_fresh()
+
 from .cost import estimate_cost  # noqa: E402
 from .packing import packing_key  # noqa: E402
 from .realization import KernelError, Realization, RunResult  # noqa: E402

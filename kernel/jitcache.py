@@ -7,6 +7,13 @@ the kernels are first imported in a process, :func:`ensure_fresh` hashes the sou
 compiled kernel module (found by :func:`jit_modules` from the source, not listed by hand) and,
 when the hash differs from the one recorded beside the cache, deletes the cached kernels so
 that they are compiled afresh (once, then cached again).
+
+Under ``NUMBA_CACHE_DIR`` (a cluster's shared or node-local cache) nothing is deleted: the
+kernels are cached in ``<NUMBA_CACHE_DIR>/hopperflow-<source hash>/``, so that two checkouts of
+different versions sharing one cache directory keep their kernels side by side instead of each
+deleting the other's on every start (issue 25) and recompiling. Numba reads the directory from
+``numba.core.config.CACHE_DIR`` when a cached function is defined, so :func:`ensure_fresh`
+points it there before the kernels are first imported.
 """
 
 from __future__ import annotations
@@ -98,14 +105,22 @@ def _is_kernel_cache(path: Path) -> bool:
 
 
 def _cache_dirs() -> list[Path]:
+    """The caches of this kernel that can hold another source's kernels: the source tree's
+    ``__pycache__`` and Numba's per-user cache (both per checkout, whatever their version)."""
     dirs = [KERNEL_DIR / "__pycache__"]
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    if root:
-        dirs += [p for p in Path(root).rglob("*") if _is_kernel_cache(p)]
     user = Path.home() / ".cache" / "numba"
     if user.is_dir():
         dirs += [p for p in user.rglob("*") if _is_kernel_cache(p)]
     return dirs
+
+
+def source_cache_dir(current: str | None = None) -> Path | None:
+    """Where the kernels of this source are cached under ``NUMBA_CACHE_DIR`` (None without
+    it): one directory per source hash."""
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if not root:
+        return None
+    return Path(root) / f"hopperflow-{current or source_hash()}"
 
 
 def ensure_fresh() -> None:
@@ -115,6 +130,11 @@ def ensure_fresh() -> None:
         return
     _checked = True
     current = source_hash()
+    side_by_side = source_cache_dir(current)
+    if side_by_side is not None:
+        from numba.core import config
+
+        config.CACHE_DIR = str(side_by_side)
     compiled = _kernel_jit_modules()
     for cache in _cache_dirs():
         stamp = cache / "hopperflow-kernel-source.txt"

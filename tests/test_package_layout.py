@@ -89,24 +89,49 @@ def test_every_module_defining_a_kernel_is_in_the_source_hash():
     assert "layout" in jit_modules()  # its slot numbers are compile-time constants
 
 
-def test_stale_kernels_are_dropped_from_a_numba_cache_dir(tmp_path, monkeypatch):
-    """Numba names the cache of kernel/ "kernel_<hash>" under NUMBA_CACHE_DIR: cached kernels
-    compiled from other sources must be found there and dropped (the stale-cache bug)."""
+def test_stale_kernels_are_dropped_from_the_source_trees_cache(tmp_path, monkeypatch):
+    """Numba's cache beside the source (kernel/__pycache__) holds one version's kernels:
+    cached kernels compiled from other sources must be dropped (the stale-cache bug)."""
     from kernel import jitcache
 
-    cache = tmp_path / "work_tree" / "kernel_3690558a0acf9bff"
+    kernel_dir = tmp_path / "kernel"
+    cache = kernel_dir / "__pycache__"
     cache.mkdir(parents=True)
     stale = [cache / "engine.advance-64.py311.nbi", cache / "forces.compute_forces-9.py311.1.nbc"]
     other = cache / "unrelated.helper-3.py311.nbi"
     for path in stale + [other]:
         path.write_bytes(b"old")
     (cache / "hopperflow-kernel-source.txt").write_text("0000000000000000")
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
     monkeypatch.setattr(jitcache, "_checked", False)
-    monkeypatch.setattr(jitcache, "KERNEL_DIR", tmp_path / "no-pycache-here")
+    monkeypatch.setattr(jitcache, "KERNEL_DIR", kernel_dir)
     monkeypatch.setattr(jitcache, "_kernel_jit_modules", lambda: ("engine", "forces"))
     monkeypatch.setattr(jitcache, "source_hash", lambda: "1111111111111111")
     jitcache.ensure_fresh()
     assert not any(path.exists() for path in stale)
     assert other.exists()
     assert (cache / "hopperflow-kernel-source.txt").read_text() == "1111111111111111"
+
+
+def test_two_versions_sharing_a_numba_cache_dir_keep_their_kernels_side_by_side(
+        tmp_path, monkeypatch):
+    """A cluster's shared NUMBA_CACHE_DIR: each source compiles into its own
+    hopperflow-<hash>/ there, and starting one version deletes nothing of the other's."""
+    from numba.core import config
+
+    from kernel import jitcache
+
+    other = tmp_path / "hopperflow-0000000000000000" / "kernel_3690558a0acf9bff"
+    other.mkdir(parents=True)
+    theirs = other / "engine.advance-64.py311.nbi"
+    theirs.write_bytes(b"the other version's kernel")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(jitcache, "_checked", False)
+    monkeypatch.setattr(jitcache, "KERNEL_DIR", tmp_path / "no-pycache-here")
+    monkeypatch.setattr(jitcache, "_kernel_jit_modules", lambda: ("engine",))
+    monkeypatch.setattr(jitcache, "source_hash", lambda: "1111111111111111")
+    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)  # restored after the test
+    jitcache.ensure_fresh()
+    assert config.CACHE_DIR == str(tmp_path / "hopperflow-1111111111111111")
+    assert theirs.read_bytes() == b"the other version's kernel"
