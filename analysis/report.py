@@ -936,7 +936,7 @@ def report_options(args: argparse.Namespace) -> dict:
 def _campaign_packing_cache(option, output) -> Path:
     """The packing cache the campaign in ``output`` used: the run's own rule (--packing-cache,
     else HOPPERFLOW_CACHE, else <output>/packings), so the report's pictures find its packings."""
-    from campaign.run import packing_cache_dir
+    from campaign.store import packing_cache_dir
 
     return packing_cache_dir(option, Path(output))
 

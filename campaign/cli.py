@@ -246,7 +246,7 @@ def _plan(args: list[str], argv: list[str]) -> int:
     if grid is None:
         return code
     from campaign.plan import print_plan
-    from campaign.run import CostEstimateError
+    from campaign.costs import CostEstimateError
 
     try:
         print_plan(grid, ranks=ns.ranks, tasks=ns.tasks, rate=ns.rate, output=ns.output)

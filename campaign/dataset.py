@@ -152,7 +152,7 @@ def _stop_reasons(grid: Grid, tasks, finished) -> np.ndarray:
     if not grid.adaptive:
         return np.full(len(tasks), "fixed_design", dtype=object)
     from campaign.adaptive import replay
-    from campaign.run import point_costs
+    from campaign.costs import point_costs
 
     allocated: dict[int, int] = {}
     for task in tasks:

@@ -354,7 +354,7 @@ def parse_grid(text: str, path: str | Path = "grid.toml",
     if target_table is not None and not isinstance(target_table, dict):
         raise error("'target' must be a table: [target]", key="target")
     if target_table is not None or target_overrides:
-        from campaign.adaptive import TargetError, parse_target
+        from campaign.target import TargetError, parse_target
 
         merged = dict(target_table or {})
         merged.update(target_overrides or {})

@@ -34,7 +34,7 @@ def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False,
     kernel's built-in rate. For an adaptive grid, also the target, what it may cost at most,
     and, if its output directory (``output`` or the grid's) holds results, each point's
     current error and estimated core-hours left."""
-    from campaign.run import point_estimates
+    from campaign.costs import point_estimates
 
     s = grid.settings
     estimates = point_estimates(grid, rate)
@@ -151,7 +151,7 @@ def print_status(output: Path, failures: bool = False) -> int:
     tasks = grid.tasks()
     if grid.adaptive:
         from campaign.adaptive import state_from_store
-        from campaign.run import CostEstimateError, point_costs
+        from campaign.costs import CostEstimateError, point_costs
 
         try:
             tasks, allocator = state_from_store(grid, store, point_costs(grid))

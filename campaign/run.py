@@ -30,9 +30,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from campaign.costs import CostEstimateError, point_costs, point_estimates  # noqa: F401
 from campaign.grid import Grid, GridError, Task, load_grid
 from campaign.history import DONE, FAILED, PENDING, History
-from campaign.store import OutputInUse, OutputLock, Store, job_id, write_status
+from campaign.store import (OutputInUse, OutputLock, Store, job_id, packing_cache_dir,
+                            write_status)
 from campaign.worker import StopFlag
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INCOMPLETE, EXIT_GATHER = 0, 1, 2, 3, 4
@@ -118,17 +120,6 @@ def _guarded(comm, body):
         if comm.size > 1:
             comm.abort(EXIT_FAILED)
         raise
-
-
-def packing_cache_dir(option: str | None, output: Path) -> Path:
-    """The packing cache of a campaign: ``--packing-cache``, else ``HOPPERFLOW_CACHE``, else
-    ``<output>/packings``, beside the results (on a cluster: the scratch filesystem, not the
-    home directory's quota)."""
-    if option:
-        return Path(option)
-    if os.environ.get("HOPPERFLOW_CACHE"):
-        return Path(os.environ["HOPPERFLOW_CACHE"])
-    return Store(output).packings_dir
 
 
 def _packing_cache_problem(cache: str | None, output: Path) -> str | None:
@@ -438,38 +429,3 @@ def prepare(grid: Grid, store: Store, options: RunOptions, comm
     if not history.info["started"]:
         history.info["started"] = session["started"]
     return history, queue, notes
-
-
-class CostEstimateError(RuntimeError):
-    """``kernel.estimate_cost`` failed for a point whose scene had been validated: a bug, which
-    must not turn into a cost of 0 and a silently reordered schedule."""
-
-
-def point_estimates(grid: Grid, rate: float | None = None) -> dict[int, dict[str, float]]:
-    """``kernel.estimate_cost`` of one realization of each point (grain-steps, simulated
-    seconds, core-seconds); ``rate`` overrides the kernel's grain-steps per second.
-
-    Raises
-    ------
-    CostEstimateError
-        Naming the point, when the estimate fails.
-    """
-    from kernel import Scene, estimate_cost
-
-    kwargs = {"grain_steps_per_second": rate} if rate else {}
-    out = {}
-    for point in grid.points:
-        try:
-            out[point.index] = estimate_cost(Scene.from_dict(point.scene_dict), **kwargs)
-        except Exception as exc:
-            raise CostEstimateError(
-                f"kernel.estimate_cost failed for point {point.index} ({point.label()}): "
-                f"{type(exc).__name__}: {exc}") from exc
-    return out
-
-
-def point_costs(grid: Grid, rate: float | None = None) -> dict[int, float]:
-    """Estimated core-seconds of one realization of each point (see :func:`point_estimates`),
-    by which the queue is ordered longest first."""
-    return {index: float(est["core_seconds"])
-            for index, est in point_estimates(grid, rate).items()}

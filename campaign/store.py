@@ -466,3 +466,14 @@ def _read_group(group) -> dict[str, Any]:
     for key, item in group.items():
         out[key] = _read_group(item) if hasattr(item, "keys") else item[()]
     return out
+
+
+def packing_cache_dir(option: str | None, output: Path) -> Path:
+    """The packing cache of a campaign: ``--packing-cache``, else ``HOPPERFLOW_CACHE``, else
+    ``<output>/packings``, beside the results (on a cluster: the scratch filesystem, not the
+    home directory's quota)."""
+    if option:
+        return Path(option)
+    if os.environ.get("HOPPERFLOW_CACHE"):
+        return Path(os.environ["HOPPERFLOW_CACHE"])
+    return Store(output).packings_dir
