@@ -30,14 +30,9 @@ L. Kondic, "Simulations of two dimensional hopper flow", Granular Matter 16, 235
 from __future__ import annotations
 
 import argparse
-import contextlib
-import html as html_lib
-import json
-import math
 import os
 import shutil
 import sys
-import traceback
 import uuid
 from pathlib import Path
 
@@ -45,38 +40,16 @@ import numpy as np
 import xarray as xr
 
 from . import (convergence, data, fields, figures, flux, jamprob, jamrate, survival, tables)
+from .page import Page, json_value
+from .report_options import add_report_options, report_options
+from .report_text import (CONVERGENCE_METHOD, FLUX_METHOD, JAMPROB_METHOD, RATE_METHOD,
+                          SURVIVAL_METHOD, allocation_text, convergence_text, flux_text,
+                          jamprob_text, rate_text, status_text, survival_text, target_text)
 
 REPORT_DIR = "report"
 
-SURVIVAL_METHOD = (
-    "Survival times pooled over each point's finished realizations. τ̂ is the maximum-likelihood "
-    "mean of an exponential law with each realization's final flowing interval right-censored, "
-    "with an exact (Poisson/χ²) interval; the algebraic mean drops those intervals. Goodness of "
-    "fit: Kolmogorov distance between Kaplan–Meier and exp(−t/τ̂), parametric bootstrap with "
-    "refitting and the same censoring; Weibull against exponential by likelihood ratio. Points "
-    "with fewer than 10 jams are not judged.")
-RATE_METHOD = (
-    "Jams per second of flow in bins of equal flowing time (jammed and shaking periods are not "
-    "exposure). Constant rate tested against a piecewise-constant rate (χ², B − 1 d.o.f.) and "
-    "against a log-linear trend (χ², 1 d.o.f.).")
-JAMPROB_METHOD = (
-    "Jams per grain discharged, exact intervals; zero-jam points give upper bounds. Poisson GLM "
-    "with the grains discharged as exposure, one observation per realization, x = D/d: "
-    "exponential exp(α − a x) and gaussian exp(α − b x²) compared by AIC and each tested "
-    "against the model with both terms. D*: outlet width with one expected jam per hopper-full, "
-    "Fieller-type interval.")
-FLUX_METHOD = (
-    "Steady flux: the kernel's rule, mass leaving between the 10 % and 90 % exit quantiles over "
-    "that interval less shaking time. Point errors over realizations: s/√r, Student-t interval (r − 1 d.o.f.). Beverloo "
-    "V = C ρ_b √g (D − k d)^{3/2} fitted per curve with each realization's measured ρ_b and d, "
-    "constant relative scatter estimated from the residuals, Student-t intervals.")
 DEFAULT_TARGET = 0.05
 """The realization plan's target relative error when the dataset states none."""
-
-CONVERGENCE_METHOD = (
-    "Relative standard error of each headline statistic after each realization, against the "
-    "core-hours spent (discharge plus settling wall time); realizations needed from the 1/√r "
-    "law.")
 
 
 def write_report(output_dir, *, confidence: float = 0.95, target: float | None = None,
@@ -146,13 +119,13 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         target = float(ds.attrs.get("target_relative_error", DEFAULT_TARGET))
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
-    page = _Page(ds)
+    page = Page(ds)
     pts = data.points(ds)
     counts = data.status_counts(ds)
     n_finished = int(data.finished_mask(ds).values.sum())
     fits: dict = {"campaign": _campaign_info(ds, counts), "confidence": confidence}
 
-    page.section("Campaign", _status_text(ds, counts, pts))
+    page.section("Campaign", status_text(ds, counts, pts))
     page.summary_here()
     page.table(report_dir, "tasks_per_point",
                tables.flat(pts, ["n_tasks", "n_finished"]), "Realizations per grid point")
@@ -171,7 +144,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
     with page.guard(report_dir, "survival times"):
         surv = survival.fit(ds, confidence=confidence, n_resamples=n_resamples, seed=seed)
         fits["survival"] = _records(surv)
-        page.add_summary(_survival_text(surv, confidence))
+        page.add_summary(survival_text(surv, confidence))
         page.section("Survival times", SURVIVAL_METHOD)
         page.table(report_dir, "survival", tables.flat(surv, [
             "n_realizations", "n_jams", "jams_per_realization", "mean_survival_algebraic",
@@ -230,7 +203,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         for axis in ("time", "grains"):
             rate = jamrate.fit(ds, axis, confidence=confidence)
             fits["jam_rate"][axis] = _records(rate.drop_dims("bin"))
-            rate_texts.append(_rate_text(rate, axis, confidence))
+            rate_texts.append(rate_text(rate, axis, confidence))
             page.table(report_dir, f"jam_rate_{axis}", tables.flat(rate, [
                 "constant_rate", "pvalue_any", "trend", "trend_se", "pvalue_trend", "verdict"]),
                 "Constant-rate tests against "
@@ -248,7 +221,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         fits["jam_probability"] = {"points": _records(prob_points),
                                    "curves": _records_2d(prob_fit),
                                    "diameter": prob_fit.attrs["diameter"]}
-        page.add_summary(_jamprob_text(prob_points, prob_fit))
+        page.add_summary(jamprob_text(prob_points, prob_fit))
         page.section("Jam probability against outlet width", JAMPROB_METHOD)
         page.table(report_dir, "jam_probability", tables.flat(prob_points, [
             "n_realizations", "n_jams", "grains_discharged", "jam_probability",
@@ -268,7 +241,7 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         results["mass_flux"] = flux_points
         fits["mass_flux"] = {"points": _records(flux_points), "beverloo": _records(
             flux_fit.drop_vars("curve_points"), dim="curve"), "rule": flux_points.attrs["rule"]}
-        page.add_summary(_flux_text(flux_fit))
+        page.add_summary(flux_text(flux_fit))
         page.section("Mass flux and the Beverloo law", FLUX_METHOD)
         page.table(report_dir, "mass_flux", tables.flat(flux_points, [
             "n_flux", "mass_flux", "mass_flux_se", "mass_flux_low", "mass_flux_high",
@@ -356,14 +329,14 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         plan = convergence.plan(ds, target)
         hist = convergence.history(ds)
         fits["convergence"] = _records_2d(plan, dims=("point", "statistic"))
-        page.add_summary(_convergence_text(plan, target))
+        page.add_summary(convergence_text(plan, target))
         page.section("Error against run time", CONVERGENCE_METHOD)
         if "target_statistics" in ds.attrs:
             allocation = _allocation_frame(ds, plan)
-            page.add_summary(_allocation_text(ds, allocation))
+            page.add_summary(allocation_text(ds, allocation))
             page.table(report_dir, "allocation", allocation,
                        "Adaptive campaign: realizations the allocator gave each point, why it "
-                       f"stopped, and its errors against the target ({_target_text(ds)})")
+                       f"stopped, and its errors against the target ({target_text(ds)})")
         page.table(report_dir, "convergence", _plan_frame(plan),
                    f"Relative standard errors and realizations needed for {100 * target:g} %")
         page.figure(report_dir, "convergence", figures.convergence(hist, target),
@@ -490,158 +463,6 @@ def _snapshots(ds, pts, page, report_dir, packing_cache) -> None:
 
 # --- text ------------------------------------------------------------------------------------
 
-def _status_text(ds, counts, pts) -> str:
-    total = int(sum(counts.values()))
-    finished = sum(v for k, v in counts.items() if k in data.FINISHED_STATUSES)
-    parts = [f"{finished} of {total} realizations have finished "
-             f"({', '.join(f'{v} {k}' for k, v in sorted(counts.items()))}) over "
-             f"{pts.sizes['point']} grid points."]
-    if counts.get("failed"):
-        errors = ds["error"].values[data.status_names(ds["status"]) == "failed"].astype(str)
-        unique, n = np.unique(errors, return_counts=True)
-        listed = "; ".join(f"{c}× “{e or 'no message'}”" for e, c in zip(unique, n))
-        parts.append(f"Failed tasks: {listed}. Failed and pending tasks are left out of every "
-                     "statistic; if failures depend on the physics (e.g. small outlets), the "
-                     "statistics of those points are biased.")
-    if counts.get("pending"):
-        parts.append(f"{counts['pending']} tasks are pending: the numbers will change.")
-    singles = int((pts["n_finished"].values == 1).sum())
-    if singles:
-        parts.append(f"{singles} grid points have a single finished realization: no "
-                     "realization-level error is defined there.")
-    return " ".join(parts)
-
-
-def _survival_text(surv, confidence) -> str:
-    n = surv.sizes["point"]
-    min_jams = surv.attrs["min_jams"]
-    verdicts = surv["verdict"].values.astype(str)
-    judged = [i for i in range(n) if surv["n_jams"].values[i] >= min_jams]
-    exp_ok = [i for i in judged if verdicts[i].startswith("consistent")]
-    few = [i for i in range(n) if 0 < surv["n_jams"].values[i] < min_jams]
-    none = [i for i in range(n) if surv["n_jams"].values[i] == 0
-            and surv["n_realizations"].values[i] > 0]
-    if judged:
-        text = [f"{len(judged)} of {n} points have at least {min_jams} jams; at "
-                f"{len(exp_ok)} of them the survival times are consistent with an exponential "
-                f"law (a Poisson process) at the {100 * (1 - confidence):g} % level."]
-    else:
-        text = [f"No point has {min_jams} jams yet: whether survival times are exponential "
-                "cannot be judged anywhere."]
-    rejected = [i for i in judged if i not in exp_ok]
-    if rejected:
-        text.append("Not exponential: " + "; ".join(
-            f"{data.describe_point(surv, i)} ({verdicts[i][len('not exponential: '):]})"
-            for i in rejected) + ".")
-    if few:
-        text.append("Too few jams to decide: " + "; ".join(
-            f"{data.describe_point(surv, i)} ({int(surv['n_jams'].values[i])})" for i in few)
-                    + ". Their means are given with exact but wide intervals.")
-    if none:
-        text.append("No jams at " + "; ".join(data.describe_point(surv, i) for i in none)
-                    + ": only a lower bound on the mean survival time.")
-    ratio = surv["mean_survival_algebraic"].values / surv["mean_survival"].values
-    biased = [i for i in range(n) if np.isfinite(ratio[i])
-              and surv["mean_survival_algebraic"].values[i] < surv["mean_survival_low"].values[i]]
-    if biased:
-        plural = "s" if len(biased) > 1 else ""
-        text.append(f"At {len(biased)} point{plural} the algebraic mean (as in Kondic (2014)) "
-                    "lies below "
-                    "the interval of the censored estimate: dropping each realization's final "
-                    "uncensored interval biases it low.")
-    if len(judged) > 1:
-        text.append(f"With {len(judged)} points judged, up to about "
-                    f"{(1 - confidence) * len(judged):.1f} would be called not exponential by "
-                    "chance alone even if all were.")
-    return " ".join(text)
-
-
-def _rate_text(rate, axis, confidence) -> str:
-    what = "elapsed time" if axis == "time" else "grains remaining"
-    p = np.fmin(rate["pvalue_trend"].values, rate["pvalue_any"].values)
-    judged = np.isfinite(p) & (np.nansum(rate["n_jams"].values, axis=1)
-                               >= rate.attrs["min_jams"])
-    rejected = [i for i in range(rate.sizes["point"]) if judged[i]
-                and str(rate["verdict"].values[i]).startswith("rate changes")]
-    if not judged.any():
-        return f"Against {what}: no point has enough jams to test a constant rate."
-    text = (f"Against {what}: {int(judged.sum())} points have enough jams to test a constant "
-            f"rate; it is rejected at {len(rejected)} of them")
-    if rejected:
-        text += " (" + "; ".join(data.describe_point(rate, i) for i in rejected) + ")"
-    return text + "."
-
-
-def _curve_name(fit, c) -> str:
-    parts = []
-    for n in fit.coords:
-        if n in ("curve", "law") or fit[n].dims != ("curve",):
-            continue
-        value = data.plain(fit[n].values[c])
-        parts.append(f"θ = {value:g}°" if n == "wall_angle" else f"{n} = {value}")
-    return ", ".join(parts)
-
-
-def _jamprob_text(points, fit) -> str:
-    text = []
-    for c in range(fit.sizes["curve"]):
-        label = _curve_name(fit, c)
-        verdict = str(fit["verdict"].values[c])
-        best = str(fit["preferred_law"].values[c])
-        line = f"{label or 'All points'}: {verdict}."
-        if best:
-            d = fit["critical_width"].sel(law=best).values[c]
-            lo = fit["critical_width_low"].sel(law=best).values[c]
-            hi = fit["critical_width_high"].sel(law=best).values[c]
-            n0 = fit["hopper_grains"].values[c]
-            if np.isfinite(d):
-                if np.isfinite(lo) and np.isfinite(hi):
-                    interval = f"[{100 * lo:.3g}, {100 * hi:.3g}] cm"
-                else:
-                    interval = "(interval unbounded: the data do not pin it down)"
-                line += (f" One jam per hopper-full ({int(n0)} grains) is expected at "
-                         f"D* = {100 * d:.3g} cm {interval} ({best} law)"
-                         + (", an extrapolation beyond the widths run"
-                            if d > points["outlet_width"].max() or d < points["outlet_width"].min()
-                            else "") + ".")
-        text.append(line)
-    zero = points["n_jams"].values == 0
-    zero &= points["grains_discharged"].values > 0
-    if zero.any():
-        many = zero.sum() > 1
-        text.append(f"{int(zero.sum())} point{'s' if many else ''} had no jam; that bounds "
-                    "the jam probability "
-                    "from above but does not show a critical width D_c beyond which no jam "
-                    "occurs: a law that keeps falling predicts the same zero counts.")
-    return " ".join(text)
-
-
-def _flux_text(fit) -> str:
-    lines = []
-    for c in range(fit.sizes["curve"]):
-        label = _curve_name(fit, c)
-        lines.append(f"{label}: {fit['verdict'].values[c]}.")
-    return "Beverloo law: " + " ".join(lines)
-
-
-def _convergence_text(plan, target) -> str:
-    more = plan["more_core_hours"].values
-    if not np.isfinite(more).any():
-        return ("Relative errors are not yet defined (no jams, or single realizations): run "
-                "more realizations.")
-    worst = np.unravel_index(np.nanargmax(more), more.shape)
-    stat = str(plan["statistic"].values[worst[1]])
-    undefined = np.isnan(plan["relative_error"].sel(statistic="mean_survival").values)
-    undefined &= plan["n_realizations"].values > 0
-    note = (f" At {int(undefined.sum())} point{'s' if undefined.sum() > 1 else ''} no jam has "
-            "been seen, so the jam statistics' error is not yet defined there; they will need "
-            "more still." if undefined.any() else "")
-    return (f"For a {100 * target:g} % relative error in every statistic the most expensive "
-            f"point is {data.describe_point(plan, worst[0])}, where {stat.replace('_', ' ')} "
-            f"needs about {int(plan['more_realizations'].values[worst])} more realizations "
-            f"({more[worst]:.3g} core-hours). Statistics driven by jams at large outlets "
-            "converge slowest: their error is 1/√(number of jams)." + note)
-
 
 # --- tables -------------------------------------------------------------------------------
 
@@ -680,11 +501,6 @@ def _curve_frame(fit, variables):
     return frame
 
 
-def _target_text(ds) -> str:
-    statistics = str(ds.attrs["target_statistics"]).replace(" ", ", ").replace("_", " ")
-    return f"{statistics} to {100 * float(ds.attrs['target_relative_error']):g} %"
-
-
 def _allocation_frame(ds, plan):
     """Per point of an adaptive campaign: realizations, stop reason, core-hours, the errors of
     the target statistics."""
@@ -700,14 +516,6 @@ def _allocation_frame(ds, plan):
     return frame
 
 
-def _allocation_text(ds, frame) -> str:
-    counts = frame["stop"].value_counts()
-    n = frame["n_realizations"].to_numpy()
-    return (f"Adaptive campaign ({_target_text(ds)}): realizations per point from "
-            f"{int(n.min())} to {int(n.max())}; points stopped: "
-            + ", ".join(f"{k}: {v}" for k, v in counts.items()) + ".")
-
-
 def _plan_frame(plan):
     frame = tables.flat(plan, ["n_realizations", "core_hours"])
     for s in plan["statistic"].values:
@@ -719,22 +527,11 @@ def _plan_frame(plan):
 
 # --- JSON -------------------------------------------------------------------------------------
 
-def _json_value(v):
-    v = data.plain(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return None
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-    if isinstance(v, np.ndarray):
-        return [_json_value(x) for x in v.tolist()]
-    return v
-
 
 def _records(result: xr.Dataset, dim: str = "point") -> list[dict]:
     names = [n for n in list(result.coords) + list(result.data_vars)
              if result[n].dims == (dim,)]
-    return [{str(n): _json_value(result[n].values[i]) for n in names}
+    return [{str(n): json_value(result[n].values[i]) for n in names}
             for i in range(result.sizes[dim])]
 
 
@@ -742,12 +539,12 @@ def _records_2d(result: xr.Dataset, dims=("curve", "law")) -> list[dict]:
     outer, inner = dims
     out = []
     for i in range(result.sizes[outer]):
-        record = {str(n): _json_value(result[n].values[i]) for n in result.coords
+        record = {str(n): json_value(result[n].values[i]) for n in result.coords
                   if result[n].dims == (outer,)}
-        record.update({str(n): _json_value(result[n].values[i]) for n in result.data_vars
+        record.update({str(n): json_value(result[n].values[i]) for n in result.data_vars
                        if result[n].dims == (outer,)})
         for j, key in enumerate(result[inner].values):
-            record[str(key)] = {str(n): _json_value(result[n].values[i, j])
+            record[str(key)] = {str(n): json_value(result[n].values[i, j])
                                 for n in result.data_vars if result[n].dims == dims}
         out.append(record)
     return out
@@ -757,188 +554,10 @@ def _campaign_info(ds, counts):
     keys = ("campaign_name", "hopperflow_version", "git_commit", "started", "finished",
             "root_seed", "host", "grid_sha256")
     return {"status_counts": counts,
-            **{k: _json_value(ds.attrs[k]) for k in keys if k in ds.attrs}}
+            **{k: json_value(ds.attrs[k]) for k in keys if k in ds.attrs}}
 
 
 # --- the page -----------------------------------------------------------------------------------
-
-_SUMMARY_MARK = "<!-- summary -->"
-
-
-class _Page:
-    """Collects sections, tables and figures, and writes index.html and fits.json."""
-
-    def __init__(self, ds):
-        self.parts: list[str] = []
-        self.summary: list[str] = []
-        self.title = f"Campaign report: {ds.attrs.get('campaign_name', 'hopperflow')}"
-        self.provenance = {k: ds.attrs[k] for k in (
-            "campaign_name", "git_commit", "hopperflow_version", "started", "finished", "host")
-            if k in ds.attrs}
-
-    @contextlib.contextmanager
-    def guard(self, directory, name):
-        """Run one section; if it fails, say so on the page and in errors.txt, and go on.
-
-        A report that stops at the first odd dataset helps nobody: the other sections are
-        still worth having, and the failure is visible where the section would have been.
-        """
-        try:
-            yield
-        except Exception as err:  # noqa: BLE001 -- recorded and shown, never silent
-            with open(directory / "errors.txt", "a", encoding="utf-8") as log:
-                log.write(f"--- {name}\n{traceback.format_exc()}\n")
-            message = (f"The {name} section could not be computed ({type(err).__name__}: "
-                       f"{err}); see errors.txt. Please report it with the dataset.")
-            self.parts.append(f"<p><strong>{_esc(message)}</strong></p>")
-            self.add_summary(message)
-
-    def summary_here(self):
-        """Mark where the summary list goes (it is filled as the estimators run)."""
-        self.parts.append(_SUMMARY_MARK)
-
-    def add_summary(self, text):
-        if text:
-            self.summary.append(text)
-
-    def section(self, title, text):
-        self.parts.append(f"<h2>{_esc(title)}</h2>")
-        if text:
-            self.para(text)
-
-    def para(self, text):
-        self.parts.append(f"<p>{_esc(text)}</p>")
-
-    def table(self, directory, name, frame, caption, index=False):
-        tables_dir = directory / "tables"
-        tables_dir.mkdir(parents=True, exist_ok=True)
-        frame.to_csv(tables_dir / f"{name}.csv", index=index)
-        (tables_dir / f"{name}.md").write_text(f"{caption}\n\n" + tables.markdown(frame, index),
-                                               encoding="utf-8")
-        self.parts.append(
-            f"<details><summary>{_esc(caption)} "
-            f"(<a href='tables/{name}.csv'>CSV</a>, <a href='tables/{name}.md'>Markdown</a>)"
-            f"</summary>{tables.html(frame, index)}</details>")
-
-    def row_start(self):
-        """Figures up to :meth:`row_end` go side by side (wrapping on a narrow window)."""
-        self.parts.append("<div class='row'>")
-
-    def row_end(self):
-        self.parts.append("</div>")
-
-    def figure(self, directory, name, fig, caption):
-        figures.save(fig, directory / "figures", name)
-        self.parts.append(
-            f"<figure><img src='figures/{name}.png' alt='{_esc(caption)}'>"
-            f"<figcaption>{_esc(caption)} (<a href='figures/{name}.pdf'>PDF</a>)"
-            f"</figcaption></figure>")
-
-    def write(self, directory, fits) -> Path:
-        (directory / "fits.json").write_text(json.dumps(fits, indent=1, allow_nan=False,
-                                                        default=_json_value), encoding="utf-8")
-        meta = ", ".join(f"{k}: {v}" for k, v in self.provenance.items())
-        summary = ("<h2>What the data do and do not support</h2><ul>"
-                   + "".join(f"<li>{_esc(item)}</li>" for item in self.summary) + "</ul>")
-        body = "\n".join(self.parts).replace(_SUMMARY_MARK, summary)
-        page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{_esc(self.title)}</title>
-<style>
-body {{ font-family: sans-serif; max-width: 1100px; margin: 2em auto; line-height: 1.45; }}
-img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
-figcaption {{ font-size: 0.9em; color: #444; }}
-table {{ border-collapse: collapse; font-size: 0.8em; margin: 0.5em 0; }}
-td, th {{ border: 1px solid #ccc; padding: 2px 6px; text-align: right; }}
-summary {{ cursor: pointer; margin: 0.4em 0; }}
-.row {{ display: flex; flex-wrap: wrap; gap: 1em; align-items: flex-start; }}
-.row figure {{ flex: 1 1 300px; max-width: 48%; }}
-</style></head><body>
-<h1>{_esc(self.title)}</h1>
-<p><small>{_esc(meta)}. Fit parameters: <a href="fits.json">fits.json</a>;
-tables: <code>tables/</code>; figures (PNG, PDF): <code>figures/</code>.</small></p>
-{body}
-</body></html>
-"""
-        (directory / "index.html").write_text(page, encoding="utf-8")
-        return directory
-
-
-def _esc(text) -> str:
-    return html_lib.escape(str(text), quote=True)
-
-
-def _number(text: str, kind=float):
-    try:
-        return kind(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
-
-
-def _fraction(text: str) -> float:
-    value = _number(text)
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (exclusive), got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = _number(text)
-    if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
-
-
-def _count(minimum: int):
-    def parse(text: str) -> int:
-        value = _number(text, int)
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text}")
-        return value
-    return parse
-
-
-def add_report_options(parser: argparse.ArgumentParser) -> None:
-    """The options of :func:`write_report`, shared by ``campaign report`` and
-    ``python -m analysis.report`` so that the two commands cannot drift apart."""
-    parser.add_argument("--confidence", type=_fraction, default=0.95,
-                        help="level of every interval; tests are at 1 - confidence "
-                             "(default 0.95)")
-    parser.add_argument("--target", type=_positive_float, default=None,
-                        help="target relative standard error for the realization plan "
-                             "(default: an adaptive campaign's own, else 0.05)")
-    parser.add_argument("--resamples", type=_count(1), default=499,
-                        help="bootstrap resamples for the survival goodness of fit "
-                             "(default 499)")
-    parser.add_argument("--seed", type=_count(0), default=0,
-                        help="seed of the goodness-of-fit bootstrap (default 0)")
-    parser.add_argument("--field-maps", type=_count(0), default=4,
-                        help="grid points whose fields are drawn at most, in pairs side by "
-                             "side; every point's averaged fields go to fields.nc regardless "
-                             "(default 4)")
-    parser.add_argument("--no-snapshots", action="store_true",
-                        help="leave out the pictures of the packing just after opening (they "
-                             "settle a packing again when it is not in the packing cache)")
-    parser.add_argument("--packing-cache", metavar="DIR",
-                        help="where the campaign cached its settled packings (default: "
-                             "HOPPERFLOW_CACHE or <output>/packings, as for the run)")
-
-
-def report_options(args: argparse.Namespace) -> dict:
-    """Keyword arguments of :func:`write_report` from options added by
-    :func:`add_report_options`."""
-    return {"confidence": args.confidence, "target": args.target,
-            "n_resamples": args.resamples, "seed": args.seed,
-            "max_field_maps": args.field_maps, "snapshots": not args.no_snapshots,
-            "packing_cache": _campaign_packing_cache(args.packing_cache, args.output)}
-
-
-def _campaign_packing_cache(option, output) -> Path:
-    """The packing cache the campaign in ``output`` used: the run's own rule (--packing-cache,
-    else HOPPERFLOW_CACHE, else <output>/packings), so the report's pictures find its packings."""
-    from campaign.store import packing_cache_dir
-
-    return packing_cache_dir(option, Path(output))
 
 
 def main(argv=None) -> int:

@@ -349,7 +349,7 @@ def _gather(args: list[str], argv: list[str]) -> int:
 
 def _report(args: list[str], argv: list[str]) -> int:
     try:
-        from analysis.report import add_report_options, report_options
+        from analysis.report_options import add_report_options, report_options
     except ImportError as exc:
         print(f"campaign report: error: analysis.report is not importable ({exc})",
               file=sys.stderr)
