@@ -285,6 +285,33 @@ class Allocator:
         self.target = target
         self.points = {p: PointState(p, float(c), allocated=int((allocated or {}).get(p, 0)))
                        for p, c in sorted(estimated_costs.items())}
+        # A point's score and its part of the committed cost change only when that point
+        # changes (a realization handed out or recorded), so both are kept up to date point by
+        # point: a choice is then a heap lookup, not a pass over every point (a 10⁴-point
+        # campaign must not stall rank 0; bench.allocator, BENCHMARKS.md).
+        self._heap: list[tuple[float, int, int]] = []
+        """(−score, point, version) of the eligible points; stale versions are skipped."""
+        self._version = dict.fromkeys(self.points, 0)
+        self._part = dict.fromkeys(self.points, 0.0)
+        self._committed = 0.0
+        for state in self.points.values():
+            self._refresh(state)
+
+    def _refresh(self, state: PointState) -> None:
+        """``state`` changed: its committed cost and its place in the choice."""
+        import heapq
+
+        part = state.spent() + state.in_flight * state.cost()
+        self._committed += part - self._part[state.index]
+        self._part[state.index] = part
+        self._version[state.index] += 1
+        if self.eligible(state):
+            score = self.score(state)
+            if score > -math.inf:  # never chosen otherwise (NaN included), as before
+                heapq.heappush(self._heap, (-score, state.index, self._version[state.index]))
+        if len(self._heap) > 4 * len(self.points) + 64:  # mostly stale: keep the live ones
+            self._heap = [e for e in self._heap if e[2] == self._version[e[1]]]
+            heapq.heapify(self._heap)
 
     # --- results ------------------------------------------------------------------------------
     def record(self, point: int, realization: int, outcome: Outcome) -> None:
@@ -303,6 +330,7 @@ class Allocator:
             state.prefix += 1
             if not state.reason:
                 state.reason = stop_check(state.prefix_sample, self.target)
+        self._refresh(state)
 
     # --- budget -------------------------------------------------------------------------------
     def spent(self) -> float:
@@ -311,14 +339,18 @@ class Allocator:
 
     def committed(self) -> float:
         """Spent plus the expected cost of the realizations handed out and not finished."""
-        return sum(s.spent() + s.in_flight * s.cost() for s in self.points.values())
+        return self._committed
 
     def _affordable(self, state: PointState, committed: float | None = None) -> bool:
         budget = self.target.budget_core_hours
         if budget is None:
             return True
         committed = self.committed() if committed is None else committed
-        return committed + state.cost() <= budget * 3600.0
+        left = budget * 3600.0 - (committed + state.cost())
+        if abs(left) <= 1e-9 * budget * 3600.0:  # at the edge: the exact sum decides
+            committed = math.fsum(self._part.values())
+            left = budget * 3600.0 - (committed + state.cost())
+        return left >= 0.0
 
     # --- the choice -----------------------------------------------------------------------------
     def eligible(self, state: PointState) -> bool:
@@ -333,14 +365,21 @@ class Allocator:
     def choose(self) -> int | None:
         """The point to give the next realization to, or None (all stopped, capped or over
         budget). Deterministic: the highest score, ties to the lower index."""
-        best, best_score = None, -math.inf
-        committed = self.committed()
-        for state in self.points.values():
-            if not self.eligible(state) or not self._affordable(state, committed):
+        import heapq
+
+        heap, committed, passed, best = self._heap, self.committed(), [], None
+        while heap:
+            _, point, version = heap[0]
+            if version != self._version[point]:
+                heapq.heappop(heap)  # the point changed since: a newer entry stands for it
                 continue
-            s = self.score(state)
-            if s > best_score:
-                best, best_score = state.index, s
+            if not self._affordable(self.points[point], committed):
+                passed.append(heapq.heappop(heap))  # a cheaper point may still fit
+                continue
+            best = point
+            break
+        for entry in passed:
+            heapq.heappush(heap, entry)
         return best
 
     def allocate(self) -> tuple[int, int] | None:
@@ -350,12 +389,14 @@ class Allocator:
             return None
         state = self.points[point]
         state.allocated += 1
+        self._refresh(state)
         return point, state.allocated - 1
 
     def extend(self, point: int, allocated: int) -> None:
         """Realizations 0 … allocated−1 of ``point`` exist (queued by the caller)."""
         state = self.points[point]
         state.allocated = max(state.allocated, int(allocated))
+        self._refresh(state)
 
     # --- where things stand -------------------------------------------------------------------
     def reason(self, point: int) -> str:

@@ -221,6 +221,44 @@ def test_budget_counts_what_is_running_and_stops_the_rest():
     assert allocator.spent() == pytest.approx(1000.0)
 
 
+def test_the_kept_up_choice_is_the_pass_over_every_point():
+    """choose() keeps scores and the committed cost point by point (a heap); every choice of
+    a long random campaign with a budget must be the one a pass over all points makes."""
+    rng = np.random.default_rng(3)
+    target = Target(statistics=("mean_survival", "mass_flux"), relative_error=0.05,
+                    budget_core_hours=40.0, max_realizations=30, min_realizations=2)
+    costs = {p: float(c) for p, c in enumerate(rng.uniform(30, 300, 40))}
+    alloc = Allocator(target, costs)
+    in_flight = []
+
+    def by_pass():
+        committed = sum(s.spent() + s.in_flight * s.cost() for s in alloc.points.values())
+        best, best_score = None, -math.inf
+        for state in alloc.points.values():
+            fits = committed + state.cost() <= target.budget_core_hours * 3600.0
+            if alloc.eligible(state) and fits and alloc.score(state) > best_score:
+                best, best_score = state.index, alloc.score(state)
+        return best
+
+    for step in range(3000):
+        if in_flight and (rng.random() < 0.5 or len(in_flight) > 8):
+            point, r = in_flight.pop(int(rng.integers(len(in_flight))))
+            alloc.record(point, r, outcome(n_jams=int(rng.poisson(3)), flux=rng.normal(1, 0.1),
+                                           cost=float(rng.uniform(20, 400))))
+            continue
+        assert alloc.committed() == pytest.approx(
+            sum(s.spent() + s.in_flight * s.cost() for s in alloc.points.values()))
+        expected = by_pass()
+        chosen = alloc.allocate()
+        assert (chosen[0] if chosen else None) == expected, step
+        if chosen is None:
+            if not in_flight:
+                break
+        else:
+            in_flight.append(chosen)
+    assert alloc.finished()
+
+
 def test_the_stop_is_the_same_whatever_order_the_results_arrive_in():
     """Deterministic given the results: the stop reads prefixes of realization indices."""
     rng = np.random.default_rng(3)
