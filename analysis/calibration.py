@@ -41,7 +41,8 @@ def summarise(cal, state, stop_reason: str) -> dict:
     out = cal.output / "calibration"
     out.mkdir(parents=True, exist_ok=True)
     fractions = hmx.nroy_fractions(hm, cal.waves.candidates) if hm.waves else [1.0]
-    pool, _ = hm.nroy_sample(n=cal.waves.candidates, salt=0) if hm.waves else (np.zeros((0, 0)), 1.0)
+    pool, _ = (hm.nroy_sample(n=cal.waves.candidates, salt=0) if hm.waves
+               else (np.zeros((0, 0)), 1.0))
     summary = {"format": "hopperflow-calibration-1", "name": cal.settings.name,
                "stop_reason": stop_reason, "waves": len(hm.waves),
                "nroy_fractions": fractions[1:] or [1.0], "core_hours": state.core_seconds / 3600,
@@ -52,6 +53,10 @@ def summarise(cal, state, stop_reason: str) -> dict:
     for row, f in zip(state.wave_rows, fractions[1:]):
         row["nroy_fraction"] = f
     if hm.waves:
+        # An observation no design point measured has no emulator and rules nothing out: say
+        # so, or a calibration that ignored it would read as one that fitted it.
+        summary["unmeasured"] = [o.name for o, em in
+                                 zip(cal.observations, hm.waves[-1].emulators) if em is None]
         runs = state.runs()
         candidates = pool if len(pool) else np.vstack([hm.candidates(cal.waves.candidates),
                                                        runs.u])
@@ -354,6 +359,10 @@ def _html(cal, summary: dict, images) -> str:
                      f"<td>{r['core_hours']:.3f}</td>"
                      f"<td>{100 * r.get('nroy_fraction', math.nan):.3g} %</td></tr>")
     parts.append("</table>")
+    if summary.get("unmeasured"):
+        parts.append("<p><b>Not measured by any design point, so ruling nothing out:</b> "
+                     + e(", ".join(summary["unmeasured"])) + " (docs/calibration.md, "
+                     "Assumptions).</p>")
     best = summary.get("best")
     if best:
         parts.append("<h2>Best point</h2><table><tr><th>observation</th><th>observed</th>"

@@ -83,9 +83,9 @@ class Parameter:
 def to_scale(value, variance, transform: str, floor_variance: float = 0.0):
     """An estimate and its variance on the emulation scale (delta method).
 
-    ``log``: (log v, var/v²); ``sqrt``: (√v, var/(4v)), with ``floor_variance`` (on the sqrt
-    scale) as the lower bound, which is what a zero count still says (1/(4E) for a count over
-    an exposure E); ``identity``: unchanged.
+    ``log``: (log v, var/v²); ``sqrt``: (√v, var/(4 max(v, √var))), with ``floor_variance``
+    (on the sqrt scale) as the lower bound, which is what a zero count still says (1/(4E) for
+    a count over an exposure E); ``identity``: unchanged.
     """
     value = np.asarray(value, dtype=float)
     variance = np.asarray(variance, dtype=float)
@@ -94,7 +94,11 @@ def to_scale(value, variance, transform: str, floor_variance: float = 0.0):
             return np.log(value), variance / value**2
         if transform == "sqrt":
             root = np.sqrt(np.maximum(value, 0.0))
-            var = np.where(value > 0, variance / (4.0 * value), np.inf)
+            # The delta method's 1/(4v) blows up as v -> 0 (an observed 0 ± se would be exact,
+            # 1e-6 ± se would say nothing); below its own standard error v is not resolved,
+            # so the standard error takes its place there.
+            scale = np.maximum(value, np.sqrt(np.maximum(variance, 0.0)))
+            var = np.where(scale > 0, variance / (4.0 * scale), np.inf)
             return root, np.maximum(np.where(np.isfinite(var), var, floor_variance),
                                     floor_variance)
     return value, variance
@@ -172,8 +176,8 @@ class Emulator:
         self.scale = float(y.std()) if y.size > 1 and y.std() > 0 else 1.0
         alpha = np.maximum(variance / self.scale**2, 1e-10)
         kernel = (ConstantKernel(1.0, (MIN_AMPLITUDE, 1e2))
-                  * Matern(length_scale=np.full(d, 0.4), length_scale_bounds=(0.05, MAX_LENGTH_SCALE),
-                           nu=2.5)
+                  * Matern(length_scale=np.full(d, 0.4),
+                           length_scale_bounds=(0.05, MAX_LENGTH_SCALE), nu=2.5)
                   + ConstantKernel(1.0, (1e-4, 1e2))
                   * DotProduct(sigma_0=1e-3, sigma_0_bounds="fixed"))
         self.gp = GaussianProcessRegressor(kernel=kernel, alpha=alpha, normalize_y=False,
@@ -295,18 +299,20 @@ class HistoryMatch:
             tries += 1
         return pool, fraction
 
-    def design(self, n: int, wave: int, avoid: np.ndarray | None = None) -> np.ndarray:
+    def design(self, n: int, wave: int, avoid: np.ndarray | None = None,
+               candidates: int = 16384) -> np.ndarray:
         """``n`` design points of wave ``wave`` (0-based) in the unit cube.
 
         Wave 0: an optimised Latin hypercube of the box. Later waves: a maximin subset of the
         NROY sample (greedy farthest-point selection, started from the sample point farthest
         from the earlier design points ``avoid``), so that the points fill the space left and
-        keep away from runs already made. Empty when nothing is left.
+        keep away from runs already made, drawn from ``candidates`` Sobol' points (the same
+        sample the space left is measured on). Empty when nothing is left.
         """
         if wave == 0:
             lhs = qmc.LatinHypercube(self.dim, seed=self.seed, optimization="random-cd")
             return lhs.random(n)
-        pool, _ = self.nroy_sample(salt=wave)
+        pool, _ = self.nroy_sample(n=candidates, salt=wave)
         if len(pool) == 0:
             return np.zeros((0, self.dim))
         chosen: list[int] = []
@@ -358,13 +364,14 @@ class HistoryMatch:
         return wave
 
     def best(self, u: np.ndarray) -> int:
-        """Index of the point of ``u`` with the least deciding implausibility in the last wave
-        (among the NROY points when there are any)."""
-        measure = self.waves[-1].measure(u)
+        """Index of the point of ``u`` with the least deciding implausibility: the last wave's
+        among the NROY points (its emulators are the ones to trust there); when every point is
+        ruled out, the largest over all waves (a point an earlier wave ruled out strongly is
+        not the least implausible because the last wave's emulators never looked there)."""
         keep = self.plausible(u)
         if keep.any():
-            measure = np.where(keep, measure, np.inf)
-        return int(np.argmin(measure))
+            return int(np.argmin(np.where(keep, self.waves[-1].measure(u), np.inf)))
+        return int(np.argmin(np.max([w.measure(u) for w in self.waves], axis=0)))
 
 
 def pooled_variances(variances: np.ndarray, units: np.ndarray) -> np.ndarray:
@@ -503,7 +510,14 @@ def plan_wave(hm: HistoryMatch, runs: Runs | None, settings: Settings,
     """
     d = hm.dim
     none = np.zeros(0 if runs is None else len(runs.u), int)
-    if runs is None or len(hm.waves) == 0:
+    total = settings.design_points * settings.realizations
+    per_new = expected_cost if expected_cost is not None else (
+        float(np.mean(runs.cost)) if runs is not None and len(runs.cost) else None)
+    unpaid = (settings.budget_core_hours is not None and per_new is not None
+              and settings.budget_core_hours * 3600.0 - spent_core_seconds < per_new * total)
+    if runs is None or len(hm.waves) == 0:  # the first wave too: never start what cannot be paid
+        if unpaid:
+            return Plan(np.zeros((0, d)), none, "budget")
         return Plan(hm.design(settings.design_points, 0), none)
     if len(hm.waves) >= settings.max_waves:
         return Plan(np.zeros((0, d)), none, "max_waves")
@@ -512,17 +526,9 @@ def plan_wave(hm: HistoryMatch, runs: Runs | None, settings: Settings,
         return Plan(np.zeros((0, d)), none, "empty")
     if len(fractions) >= 3 and fractions[-1] > settings.stop_shrinkage * fractions[-2]:
         return Plan(np.zeros((0, d)), none, "converged")
-    total = settings.design_points * settings.realizations
+    if unpaid:
+        return Plan(np.zeros((0, d)), none, "budget")
     n_replicates = int(round(settings.replicate_fraction * total))
-    per_new = expected_cost if expected_cost is not None else float(np.mean(runs.cost))
-    if settings.budget_core_hours is not None:
-        left = settings.budget_core_hours * 3600.0 - spent_core_seconds
-        if left < per_new * total:
-            return Plan(np.zeros((0, d)), none, "budget")
-    n_new = max(1, (total - n_replicates) // settings.realizations)
-    new = hm.design(n_new, len(hm.waves), avoid=runs.u)
-    if len(new) == 0:
-        return Plan(new, none, "empty")
     inside = hm.plausible(runs.u)
     wave = hm.waves[-1]
     imp = wave.implausibility(runs.u)
@@ -541,4 +547,9 @@ def plan_wave(hm: HistoryMatch, runs: Runs | None, settings: Settings,
         return np.where(inside, s, 0.0)
 
     added = allocate_replicates(scores, n_replicates, runs.replicates.astype(int))
+    # What no earlier point is worth replicating goes to new points: a wave runs its size.
+    n_new = max(1, (total - int(added.sum())) // settings.realizations)
+    new = hm.design(n_new, len(hm.waves), avoid=runs.u, candidates=settings.candidates)
+    if len(new) == 0:
+        return Plan(new, none, "empty")
     return Plan(new, added)

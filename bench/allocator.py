@@ -68,7 +68,8 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"{n:>6} points: {row['allocations_per_second']:.0f} allocations/s (with their "
               f"records), one allocation {row['median_allocation_ms']:.3f} ms median, "
-              f"{row['max_allocation_ms']:.2f} ms max", file=sys.stderr if args.json else sys.stdout)
+              f"{row['max_allocation_ms']:.2f} ms max",
+              file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(rows))
     return 0

@@ -89,7 +89,8 @@ CALIBRATION_KEYS: dict[str, tuple[type, Any, str]] = {
     "replicate_fraction": (float, 0.25, "share of a later wave's realizations spent on more "
                                         "replicates of earlier points, in [0, 1)"),
     "budget_core_hours": (float, None, "core-hours the whole calibration may spend, > 0"),
-    "candidates": (int, 16384, "Sobol' points on which the space left is measured, >= 256"),
+    "candidates": (int, 16384, "Sobol' points on which the space left is measured, "
+                               "256 ... 1048576"),
 }
 
 
@@ -291,7 +292,7 @@ def parse_calibration(text: str, path: str | Path = "calibration.toml",
               ("max", "second"), "stop_shrinkage": 0 < get["stop_shrinkage"] <= 1,
               "replicate_fraction": 0 <= get["replicate_fraction"] < 1,
               "budget_core_hours": get["budget_core_hours"] is None
-              or get["budget_core_hours"] > 0, "candidates": get["candidates"] >= 256}
+              or get["budget_core_hours"] > 0, "candidates": 256 <= get["candidates"] <= 2**20}
     for key, ok in checks.items():
         if not ok:
             raise error(f"[calibration] {key}: {CALIBRATION_KEYS[key][2]}; got "
@@ -313,7 +314,42 @@ def parse_calibration(text: str, path: str | Path = "calibration.toml",
     cal = Calibration(path, text, settings, dict(base), tuple(parameters), tuple(observations),
                       waves, get["cutoff"], 2 if get["implausibility"] == "second" else 1)
     _check_box(cal, error)
+    _check_points(cal, error)
     return cal
+
+
+def _check_points(cal: Calibration, error) -> None:
+    """Before any run: two observations at one scene written two ways (they would make one
+    wave grid point twice), and statistics their scene cannot measure (an emulator of nothing
+    would rule nothing out, or everything)."""
+    from campaign.grid import identity_scene
+    from kernel.scene import Scene
+
+    centre = {p.name: float(p.from_unit(0.5)) for p in cal.parameters}
+    seen: dict[str, tuple] = {}
+    for point in cal.scene_points:
+        scene = Scene.from_dict({**cal.scene, **dict(point), **centre})
+        key = json.dumps(identity_scene(scene.to_dict()), sort_keys=True, default=str)
+        index = next(i for i, o in enumerate(cal.observations) if o.point == point)
+        if key in seen:
+            first = next(o.name for o in cal.observations if o.point == seen[key])
+            raise error(f"[[observation]] {cal.observations[index].name!r} is at the same "
+                        f"scene as {first!r}, written differently; write its keys the same "
+                        "way", "observation", None, index)
+        seen[key] = point
+        for j, o in enumerate(cal.observations):
+            if o.point != point:
+                continue
+            jams = o.statistic in ("jams_per_realization", "jam_probability", "jam_rate") \
+                or o.statistic == "mean_survival"
+            if jams and not scene.jam_detection:
+                raise error(f"[[observation]] {o.name!r} statistic: {o.statistic} needs jams, "
+                            "and jam_detection is off at its scene", "observation",
+                            "statistic", j)
+            if (o.convention or "").startswith("shakes") and not scene.shaking:
+                raise error(f"[[observation]] {o.name!r} convention: {o.convention} counts "
+                            "shakes, and shaking is off at its scene", "observation",
+                            "convention", j)
 
 
 def _observation(table, index, base, calibrated, names, error) -> Observation:
@@ -342,11 +378,11 @@ def _observation(table, index, base, calibrated, names, error) -> Observation:
                        "[[observation]] per point", key)
         point[key] = value
     statistic = table.get("statistic")
-    if statistic not in STATISTICS:
+    if not isinstance(statistic, str) or statistic not in STATISTICS:
         raise fail(f"must be one of {', '.join(STATISTICS)}, got {statistic!r}", "statistic")
     convention = table.get("convention")
     if statistic == "mean_survival":
-        if convention not in CONVENTIONS:
+        if not isinstance(convention, str) or convention not in CONVENTIONS:
             raise fail(f"mean_survival needs convention = one of {', '.join(CONVENTIONS)} "
                        f"(how survival times are counted), got {convention!r}", "convention")
     elif convention is not None:
@@ -355,7 +391,7 @@ def _observation(table, index, base, calibrated, names, error) -> Observation:
     uncertainty = table.get("uncertainty")
     floor = 0.0
     if uncertainty is not None:
-        if uncertainty != "poisson":
+        if not isinstance(uncertainty, str) or uncertainty != "poisson":
             raise fail(f"must be 'poisson' (or give standard_error instead), got "
                        f"{uncertainty!r}", "uncertainty")
         if transform != "sqrt":
@@ -378,7 +414,10 @@ def _observation(table, index, base, calibrated, names, error) -> Observation:
         if isinstance(divisor, bool) or not isinstance(divisor, (int, float)) or divisor <= 0:
             raise fail(f"must be > 0 with 'poisson' ({what}), got {divisor!r}", divisor_key)
         value = count / divisor
-        if "value" in table and not math.isclose(float(table["value"]), value, rel_tol=1e-3):
+        given = table.get("value", value)
+        if isinstance(given, bool) or not isinstance(given, (int, float)):
+            raise fail(f"must be a number (count/{divisor_key}), got {given!r}", "value")
+        if not math.isclose(float(given), value, rel_tol=1e-3):
             raise fail(f"{table['value']!r} disagrees with count/{divisor_key} = {value:.6g}; "
                        "give one or the other", "value")
         variance = max(count, 0) / divisor**2
@@ -420,10 +459,16 @@ def _check_box(cal: Calibration, error) -> None:
 
     from kernel.scene import Scene, SceneError
 
-    corners = list(itertools.product(*[(0.0, 1.0)] * len(cal.parameters)))
-    if len(corners) > 64:
-        corners = [tuple([0.0] * len(cal.parameters)), tuple([1.0] * len(cal.parameters))]
-    corners.append(tuple([0.5] * len(cal.parameters)))
+    d = len(cal.parameters)
+    corners = list(itertools.product(*[(0.0, 1.0)] * d))
+    if len(corners) > 64:  # too many: every pair's four corners, the others at the centre
+        corners = [tuple([0.0] * d), tuple([1.0] * d)]
+        for i, j in itertools.combinations(range(d), 2):
+            for a, b in itertools.product((0.0, 1.0), repeat=2):
+                u = [0.5] * d
+                u[i], u[j] = a, b
+                corners.append(tuple(u))
+    corners.append(tuple([0.5] * d))
     for index, o in enumerate(cal.observations):
         for u in corners:
             values = {p.name: float(p.from_unit(c)) for p, c in zip(cal.parameters, u)}
@@ -460,12 +505,26 @@ def estimate_counts(total, per_realization_variance, realizations: int):
 
 
 def estimate_rate(count, exposure):
-    """A Poisson rate count/exposure and its variance count/exposure²; floor 1/(4 exposure);
-    units: the exposure."""
-    if not exposure > 0:
+    """A rate count/exposure and its variance; floor 1/(4 exposure); units: the exposure.
+
+    Scalars (totals): the Poisson variance count/exposure². Arrays (one count and exposure per
+    realization): the larger of that and the ratio estimator's n/(n−1) Σ(c_i − R e_i)²/E²,
+    so that jams that come in clusters (a jam, a shake, another jam) widen the variance as
+    they do for jams per realization."""
+    counts = np.atleast_1d(np.asarray(count, dtype=float))
+    exposures = np.atleast_1d(np.asarray(exposure, dtype=float))
+    ok = np.isfinite(counts) & np.isfinite(exposures)
+    counts, exposures = counts[ok], exposures[ok]
+    total, e = float(counts.sum()), float(exposures.sum())
+    if not e > 0:
         return math.nan, math.nan, 0.0, 0
-    return (float(count) / exposure, float(count) / exposure**2, 1.0 / (4.0 * exposure),
-            float(exposure))
+    rate = total / e
+    variance = total / e**2
+    n = counts.size
+    if n >= 2:
+        spread = n / (n - 1) * float(np.sum((counts - rate * exposures) ** 2)) / e**2
+        variance = max(variance, spread)
+    return rate, variance, 1.0 / (4.0 * e), e
 
 
 @dataclass
@@ -512,15 +571,20 @@ class Records:
             return math.nan, math.nan, 0.0, 0
         jams = np.asarray(self.n_jams, float)
         if o.statistic == "empty_time":
-            return estimate_mean(self.empty_time)
+            times = np.asarray(self.empty_time, float)
+            if not np.isfinite(times).all():
+                # Some runs did not empty (stopped jammed, or at max_time): the mean of the
+                # others would be biased short. Not measured here.
+                return math.nan, math.nan, 0.0, 0
+            return estimate_mean(times)
         if o.statistic == "mass_flux":
             return estimate_mean(self.mass_flux)
         if o.statistic == "jams_per_realization":
             return estimate_counts(jams.sum(), jams.var(ddof=1) if r > 1 else math.nan, r)
         if o.statistic == "jam_rate":
-            return estimate_rate(jams.sum(), float(np.sum(self.flowing_time)))
+            return estimate_rate(jams, np.asarray(self.flowing_time, float))
         if o.statistic == "jam_probability":
-            return estimate_rate(jams.sum(), float(np.nansum(self.grains_exited)))
+            return estimate_rate(jams, np.asarray(self.grains_exited, float))
         return estimate_mean(self.intervals[o.convention])
 
 
@@ -651,24 +715,30 @@ class State:
                     values[i, j], variances[i, j] = hmx.to_scale(value, var, o.transform, floor)
                     units[i, j] = n
         reps = np.array([min(r.realizations for r in recs) for recs in self.records])
-        cost = np.array([sum(np.mean(r.core_seconds) if r.core_seconds else 0.0 for r in recs)
-                         for recs in self.records])
-        return hmx.Runs(np.array(self.u, float), reps, values, variances,
-                        np.where(cost > 0, cost, max(float(np.mean(cost)), 1.0)), units)
+        # The kernel's estimate, not the measured wall time: the next wave must follow from the
+        # files alone (a rerun of the same calibration plans the same waves), and a noisy,
+        # shared machine's timings would make it depend on the load.
+        cost = np.array([expected_replicate_cost(cal, at=dict(zip(
+            [p.name for p in cal.parameters], self.hm.from_unit(np.array(u, float))[0])))
+            for u in self.u])
+        return hmx.Runs(np.array(self.u, float), reps, values, variances, cost, units)
 
 
 def targets(cal: Calibration) -> list[hmx.Target]:
     return [o.target() for o in cal.observations]
 
 
-def expected_replicate_cost(cal: Calibration, rate: float | None = None) -> float:
-    """Core-seconds of one replicate of a design point at the box's centre (every scene point
-    of the observations), from the kernel's estimate."""
+def expected_replicate_cost(cal: Calibration, rate: float | None = None,
+                            at: dict[str, float] | None = None) -> float:
+    """Core-seconds of one replicate of a design point (every scene point of the
+    observations), from the kernel's estimate; at the box's centre unless ``at`` gives the
+    parameters."""
     from kernel import Scene, estimate_cost
 
     kwargs = {"grain_steps_per_second": rate} if rate else {}
-    centre = {p.name: float(p.from_unit(0.5)) for p in cal.parameters}
-    return float(sum(estimate_cost(Scene.from_dict({**cal.scene, **dict(point), **centre}),
+    values = at if at is not None else {p.name: float(p.from_unit(0.5)) for p in cal.parameters}
+    values = {k: float(v) for k, v in values.items()}
+    return float(sum(estimate_cost(Scene.from_dict({**cal.scene, **dict(point), **values}),
                                    **kwargs)["core_seconds"] for point in cal.scene_points))
 
 
@@ -720,6 +790,7 @@ def calibrate(path: Path, output: Path | None = None, fresh: bool = False,
     cal, problem = None, None
     try:
         cal = load_calibration(path, output)
+        problem = None if fresh else _changed_since(cal)
     except GridError as exc:
         problem = str(exc)
     problems = comm.allgather(problem)
@@ -783,6 +854,24 @@ def calibrate(path: Path, output: Path | None = None, fresh: bool = False,
     return code
 
 
+def _changed_since(cal: Calibration) -> str | None:
+    """Why the calibration in ``cal.output`` cannot be resumed with this file, or None: the
+    finished waves' runs are read by the file's parameters and scene points, so a file whose
+    content changed would pin them on the wrong design points."""
+    stored = cal.output / "calibration.toml"
+    if not stored.exists():
+        return None
+    try:
+        same = tomllib.loads(stored.read_text()) == tomllib.loads(cal.text)
+    except (OSError, tomllib.TOMLDecodeError):
+        same = False
+    if same:
+        return None
+    return (f"{cal.path}: differs from the file the calibration in {cal.output} was started "
+            f"with ({stored}); its waves would be read wrongly. Rerun with --fresh to start "
+            "over, or give another --output")
+
+
 def cost_lines(cal: Calibration, ranks: int = 1, rate: float | None = None) -> str:
     """The cost estimate before anything runs: the first wave, and the most all waves take."""
     per = expected_replicate_cost(cal, rate)
@@ -799,11 +888,15 @@ def cost_lines(cal: Calibration, ranks: int = 1, rate: float | None = None) -> s
 
 
 def summary_text(summary: dict) -> str:
-    lines = [f"calibration: stopped after {summary['waves']} wave{'s' if summary['waves'] != 1 else ''}: "
+    waves = summary["waves"]
+    lines = [f"calibration: stopped after {waves} wave{'s' if waves != 1 else ''}: "
              f"{summary['stop_reason']} ({hmx.STOP_REASONS.get(summary['stop_reason'], '')})",
              "space left (fraction of the box) wave by wave: "
              + ", ".join(f"{100 * f:.3g} %" for f in summary["nroy_fractions"]),
              f"core-hours spent: {summary['core_hours']:.3f}"]
+    if summary.get("unmeasured"):
+        lines.append("warning: no design point measured " + ", ".join(summary["unmeasured"])
+                     + "; these observations ruled nothing out")
     best = summary.get("best")
     if best:
         lines.append("best point: " + ", ".join(f"{k} = {v:.4g}"

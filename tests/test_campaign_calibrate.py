@@ -84,6 +84,16 @@ def test_a_good_file_parses_with_its_observations_on_their_scales():
     (("design_points = 4", "design_points = 2"), "calibration.design_points", ">= 3"),
     (("max_waves = 2", "max_wave = 2"), "calibration.max_wave", "unknown key"),
     (("low = 0.1", "low = -0.5"), "parameters.wall_friction", "narrow the box"),
+    # Review of issue 23: a list where one value goes, a second name for one scene, a
+    # statistic the scene cannot measure, a candidate count that would not fit in memory.
+    (('statistic = "mass_flux"', 'statistic = ["mass_flux"]'), "observation.statistic",
+     "must be one of"),
+    (("outlet_width = 0.02", "outlet_width = 0.03\nshaking = true"), "observation",
+     "same scene"),
+    (("max_time = 3.0", "max_time = 3.0\njam_detection = false"), "observation.statistic",
+     "jam_detection is off"),
+    (("candidates = 1024", "candidates = 1000000000000"), "calibration.candidates",
+     "256 ... 1048576"),
 ])
 def test_bad_files_are_refused_naming_the_key_and_line(change, key, words):
     text = GOOD.replace(*change)
@@ -101,6 +111,14 @@ def test_a_poisson_count_of_zero_still_has_a_variance():
     assert z == 0 and v == pytest.approx(1 / 16)  # 1/(4r)
     rate = estimate_rate(10, 20.0)
     assert rate[0] == 0.5 and rate[1] == pytest.approx(10 / 400)
+    # Per realization: jams in clusters (0 and 10 in equal flowing times) widen the variance
+    # beyond Poisson; evenly spread ones (5 and 5) keep the Poisson one.
+    clustered = estimate_rate([0, 10], [10.0, 10.0])
+    assert clustered[0] == 0.5 and clustered[1] == pytest.approx(2 * 50 / 400)
+    assert estimate_rate([5, 5], [10.0, 10.0])[1] == pytest.approx(10 / 400)
+    # An observed 0 ± se on a square-root scale is not exact, and 1e-6 ± se not vague.
+    assert hmx.to_scale(0.0, 0.04, "sqrt")[1] == pytest.approx(0.05)
+    assert hmx.to_scale(1e-6, 0.04, "sqrt")[1] == pytest.approx(0.05)
     assert math.isnan(estimate_mean([1.0])[0])
     mean, var, _, n = estimate_mean([1.0, 2.0, 3.0])
     assert (mean, n) == (2.0, 3) and var == pytest.approx(1 / 3)
@@ -269,3 +287,19 @@ def test_the_dem_recovery_bench_writes_files_the_commands_accept(tmp_path):
     cal = parse_calibration(bd.calibration_file(observed, bd.BOX, args))
     assert [p.name for p in cal.parameters] == list(bd.BOX)
     assert [o.statistic for o in cal.observations] == [s for _, s in bd.POINTS]
+
+
+def test_a_changed_file_is_not_resumed_and_a_budget_below_one_wave_starts_nothing(tmp_path):
+    from campaign.calibrate import _changed_since
+
+    cal = parse_calibration(GOOD, tmp_path / "c.toml", tmp_path / "out")
+    assert _changed_since(cal) is None  # nothing started yet
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "calibration.toml").write_text("# a comment\n" + GOOD)
+    assert _changed_since(cal) is None  # the same content
+    (tmp_path / "out" / "calibration.toml").write_text(GOOD.replace("high = 1.0", "high = 0.9"))
+    assert "--fresh" in _changed_since(cal)
+    hm = hmx.HistoryMatch([hmx.Parameter("x", 0.0, 1.0)], seed=1)
+    poor = hmx.Settings(design_points=4, realizations=2, budget_core_hours=1e-3)
+    assert hmx.plan_wave(hm, None, poor, 0.0, expected_cost=10.0).stop == "budget"
+    assert hmx.plan_wave(hm, None, poor, 0.0, expected_cost=0.1).stop is None
