@@ -125,7 +125,8 @@ class Progress:
         c = self.counts
         rate = self.session_done / elapsed * 3600.0
         steps = self.grain_steps()
-        if self.baseline is None:
+        if self.baseline is None or steps <= self.baseline[1]:
+            # Nothing measured yet, or only the first report, which the speed is timed from.
             seconds, basis = eta(self.remaining_cost, self.ranks, elapsed)
             speed = "no speed yet (compiling, settling)"
         else:

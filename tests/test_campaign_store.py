@@ -227,10 +227,11 @@ def test_history_resume_keeps_attempts(tmp_path):
 def test_progress_line_has_counts_rate_eta_and_speed():
     out = io.StringIO()
     progress = Progress("demo", 10, 100.0, interval=0.0, stream=out, tty=False)
+    progress.record(10.0, 5_000_000)  # the first report: the speed is timed from it
     progress.record(10.0, 5_000_000)
-    progress.tick({"done": 1, "running": 2, "failed": 0, "pending": 7}, force=True)
+    progress.tick({"done": 2, "running": 2, "failed": 0, "pending": 6}, force=True)
     line = out.getvalue()
-    for words in ("1/10 done", "2 running", "0 failed", "7 pending", "realizations/h", "ETA",
+    for words in ("2/10 done", "2 running", "0 failed", "6 pending", "realizations/h", "ETA",
                   "grain-steps/s"):
         assert words in line, line
     assert line.endswith("\n") and "\r" not in line
