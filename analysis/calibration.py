@@ -25,14 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis import history_matching as hmx
-
-
-def combined_measure(hm: hmx.HistoryMatch, u: np.ndarray) -> np.ndarray:
-    """The implausibility that rules a point out over all waves: the largest of each wave's
-    deciding one (a point is out when any wave rules it out)."""
-    if not hm.waves:
-        return np.zeros(len(u))
-    return np.max([w.measure(u) for w in hm.waves], axis=0)
+from analysis.page import json_value
 
 
 def summarise(cal, state, stop_reason: str) -> dict:
@@ -91,7 +84,7 @@ def summarise(cal, state, stop_reason: str) -> dict:
                                       for i, p in enumerate(cal.parameters)}
         _write_samples(out / "nroy_samples.csv", cal, hm, pool)
         (out / "calibrated-scene.toml").write_text(scene_snippet(cal, summary))
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_plain) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_value) + "\n")
     return summary
 
 
@@ -104,19 +97,13 @@ def _waves(n: int) -> str:
     return f"{n} wave" if n == 1 else f"{n} waves"
 
 
-def _plain(v):
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    raise TypeError(type(v))
-
-
 def _write_samples(path: Path, cal, hm, pool) -> None:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow([p.name for p in cal.parameters] + ["implausibility"])
         if len(pool):
             x = hm.from_unit(pool)
-            for row, m in zip(x, combined_measure(hm, pool)):
+            for row, m in zip(x, hm.measure(pool)):
                 w.writerow([f"{v:.6g}" for v in row] + [f"{m:.3f}"])
 
 
@@ -171,7 +158,7 @@ def plot_implausibility(cal, state, summary, path: Path) -> str:
     hm = state.hm
     params = cal.parameters
     u = hm.candidates(max(cal.waves.candidates, 8192), salt=5)
-    measure = combined_measure(hm, u)
+    measure = hm.measure(u)
     runs = state.runs()
     best = np.array([params[i].to_unit(v) for i, v in
                      enumerate(summary["best"]["parameters"].values())])
@@ -230,7 +217,8 @@ def plot_implausibility(cal, state, summary, path: Path) -> str:
         cbar = fig.colorbar(image, ax=axes, shrink=0.85)
         cbar.set_label(f"least implausibility (capped at {cap:g}; white line: cutoff "
                        f"{cal.cutoff:g})")
-    fig.suptitle(f"{cal.settings.name}: implausibility after {_waves(len(hm.waves))}", fontsize=11)
+    fig.suptitle(f"{cal.settings.name}: implausibility after {_waves(len(hm.waves))}",
+                 fontsize=11)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path.name

@@ -24,8 +24,9 @@ The method (Bower, Goldstein & Vernon 2010; Andrianakis et al. 2015 for stochast
   on the emulation scale, and x is ruled out when the largest (or the second largest, for
   robustness to one poor emulator) I_j(x) exceeds a cutoff, 3 by default (Pukelsheim's 3σ
   rule: at least 95 % of any unimodal distribution lies within 3 standard deviations).
-- Each wave's emulators are fitted on the runs inside the previous NROY and are trusted only
-  there: a point is in the NROY of wave k when no wave 1 … k rules it out.
+- Each wave's emulators are fitted on every run so far (the new ones fill the previous NROY,
+  so that is where they are precise) and are trusted only there: a point is in the NROY of
+  wave k when no wave 1 … k rules it out.
 
 This module is pure: numpy, scipy.stats.qmc and scikit-learn, no MPI and no kernel, so the
 synthetic-truth validation (bench.calibration) exercises exactly the code a DEM calibration
@@ -202,10 +203,6 @@ class Emulator:
         mu, sd = self.gp.predict(np.atleast_2d(u) - 0.5, return_std=True)
         return self.mean + self.scale * mu, self.inflation * (self.scale * sd) ** 2
 
-    def length_scales(self) -> list[float]:
-        return [float(v) for v in np.atleast_1d(self.gp.kernel_.k1.k2.length_scale)]
-
-
 @dataclass
 class Wave:
     """The emulators of one wave and the rule that rules points out."""
@@ -269,6 +266,14 @@ class HistoryMatch:
             if keep.any():
                 keep[keep] = wave.plausible(u[keep])
         return keep
+
+    def measure(self, u: np.ndarray) -> np.ndarray:
+        """The implausibility that rules each point out over all waves: the largest of each
+        wave's deciding one (a point is out when any wave rules it out); 0 before any wave."""
+        u = np.atleast_2d(u)
+        if not self.waves:
+            return np.zeros(len(u))
+        return np.max([w.measure(u) for w in self.waves], axis=0)
 
     def candidates(self, n: int, salt: int = 0) -> np.ndarray:
         """A scrambled Sobol' sample of ``n`` points of the unit cube (deterministic)."""
@@ -371,7 +376,7 @@ class HistoryMatch:
         keep = self.plausible(u)
         if keep.any():
             return int(np.argmin(np.where(keep, self.waves[-1].measure(u), np.inf)))
-        return int(np.argmin(np.max([w.measure(u) for w in self.waves], axis=0)))
+        return int(np.argmin(self.measure(u)))
 
 
 def pooled_variances(variances: np.ndarray, units: np.ndarray) -> np.ndarray:
@@ -498,7 +503,13 @@ class Plan:
 def nroy_fractions(hm: HistoryMatch, n: int) -> list[float]:
     """NROY volume fraction after each wave (1 before any), on one Sobol' sample."""
     u = hm.candidates(n, salt=0)
-    return [1.0] + [float(hm.plausible(u, waves=k).mean()) for k in range(1, len(hm.waves) + 1)]
+    keep = np.ones(len(u), bool)
+    out = [1.0]
+    for wave in hm.waves:  # one pass: each wave judges only what the earlier ones kept
+        if keep.any():
+            keep[keep] = wave.plausible(u[keep])
+        out.append(float(keep.mean()))
+    return out
 
 
 def plan_wave(hm: HistoryMatch, runs: Runs | None, settings: Settings,

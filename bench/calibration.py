@@ -83,9 +83,7 @@ def estimates(record: dict) -> tuple[np.ndarray, np.ndarray]:
     campaign.calibrate computes them from a dataset (campaign.calibrate.estimate)."""
     from campaign.calibrate import estimate_counts, estimate_mean
 
-    r = len(record["jams"])
-    out = [estimate_counts(record["jams"].sum(), np.var(record["jams"], ddof=1) if r > 1
-                           else math.nan, r),
+    out = [estimate_counts(record["jams"]),
            estimate_mean(record["flux"]),
            estimate_mean(np.concatenate(record["intervals"]) if record["intervals"]
                          else np.zeros(0))]

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from campaign.calibrate import toml_value
+
 SCENE = {"n_grains": 300, "hopper_width": 0.1, "max_time": 4.0}
 """A few hundred grains: a realization is seconds, and at D = 2 cm it still jams."""
 POINTS = [({"outlet_width": 0.03}, "mass_flux"), ({"outlet_width": 0.025}, "mass_flux"),
@@ -45,16 +47,12 @@ def _mpiexec(ranks: int) -> list[str]:
     return [exe, "-n", str(ranks), sys.executable, "-m", "campaign"]
 
 
-def _toml(v) -> str:
-    return json.dumps(v) if isinstance(v, str) else repr(v)
-
-
 def truth_grid(truth: dict, realizations: int, seed: int) -> str:
     lines = ["[campaign]", 'name = "truth"', f"realizations = {realizations}", f"seed = {seed}",
              "", "[scene]"]
-    lines += [f"{k} = {_toml(v)}" for k, v in {**SCENE, **truth}.items()]
+    lines += [f"{k} = {toml_value(v)}" for k, v in {**SCENE, **truth}.items()]
     for point, _ in POINTS:
-        lines += ["", "[[grid]]"] + [f"{k} = [{_toml(v)}]" for k, v in point.items()]
+        lines += ["", "[[grid]]"] + [f"{k} = [{toml_value(v)}]" for k, v in point.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -82,11 +80,11 @@ def observations_of(truth_dir: Path) -> list[dict]:
 def calibration_file(observations: list[dict], box: dict, args) -> str:
     lines = ["[campaign]", 'name = "recovery"', f"realizations = {args.realizations}",
              f"seed = {args.seed + 1}", "", "[scene]"]
-    lines += [f"{k} = {_toml(v)}" for k, v in SCENE.items()]
+    lines += [f"{k} = {toml_value(v)}" for k, v in SCENE.items()]
     for name, (low, high) in box.items():
         lines += ["", f"[parameters.{name}]", f"low = {low}", f"high = {high}"]
     for o in observations:
-        lines += ["", "[[observation]]"] + [f"{k} = {_toml(v)}" for k, v in o.items()]
+        lines += ["", "[[observation]]"] + [f"{k} = {toml_value(v)}" for k, v in o.items()]
     lines += ["", "[calibration]", f"design_points = {args.design_points}",
               f"max_waves = {args.max_waves}"]
     return "\n".join(lines) + "\n"
@@ -101,7 +99,6 @@ def _run(cmd: list[str]) -> None:
 
 def verdict(cal_path: Path, output: Path, truth: dict) -> dict:
     """The calibration read back from its waves, judged against the truth."""
-    from analysis.calibration import combined_measure
     from analysis.data import open_campaign
     from campaign.calibrate import load_calibration, next_action
 
@@ -121,7 +118,7 @@ def verdict(cal_path: Path, output: Path, truth: dict) -> dict:
                                   + truth_ds["settle_wall_time"].values)) / 3600
     return {"truth": truth, "survives": bool(hm.plausible(u_truth)[0]),
             "implausibility_per_wave": per_wave,
-            "implausibility": float(combined_measure(hm, u_truth)[0]),
+            "implausibility": float(hm.measure(u_truth)[0]),
             "stop_reason": reason, "waves": len(hm.waves),
             "nroy_fractions": summary["nroy_fractions"], "nroy_ranges": ranges,
             "in_range": {k: bool(lo <= truth[k] <= hi) for k, (lo, hi) in ranges.items()},

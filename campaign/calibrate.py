@@ -54,8 +54,8 @@ from typing import Any
 import numpy as np
 
 from analysis import history_matching as hmx
-from campaign.grid import (CampaignSettings, GridError, _campaign_settings, _Locator,
-                           _toml_error_line)
+from campaign.grid import (CampaignSettings, GridError, _campaign_settings, load_toml,
+                           read_toml_file)
 
 STATISTICS = {
     "empty_time": ("log", "s", "mean time to empty the hopper"),
@@ -157,14 +157,7 @@ def load_calibration(path: str | Path, output: Path | None = None) -> Calibratio
     """Read and validate a calibration file; raise :class:`~campaign.grid.GridError` naming the
     key and line of the first problem."""
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise GridError(f"cannot read the calibration file: {exc.strerror or exc}",
-                        path=str(path)) from None
-    except UnicodeDecodeError as exc:
-        raise GridError(f"not a text file: byte {exc.start} is not UTF-8 text", path=str(path))
-    return parse_calibration(text, path, output)
+    return parse_calibration(read_toml_file(path, "calibration file"), path, output)
 
 
 def parse_calibration(text: str, path: str | Path = "calibration.toml",
@@ -173,12 +166,7 @@ def parse_calibration(text: str, path: str | Path = "calibration.toml",
 
     path = Path(path)
     where = str(path)
-    locate = _Locator(text)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise GridError(f"not valid TOML: {exc}", line=_toml_error_line(str(exc)),
-                        path=where) from None
+    data, locate = load_toml(text, where)
 
     def error(message, table=None, key=None, index=None):
         line = locate.find(table, key, index)
@@ -494,14 +482,13 @@ def estimate_mean(values):
     return float(values.mean()), float(values.var(ddof=1) / values.size), 0.0, values.size
 
 
-def estimate_counts(total, per_realization_variance, realizations: int):
-    """Mean count per realization and its variance: the sample variance over realizations
-    when it is larger than the Poisson one (overdispersion), the Poisson one (mean/r)
-    otherwise; the floor on the square-root scale is 1/(4r), what a zero count still says."""
-    r = max(int(realizations), 1)
-    mean = float(total) / r
-    s2 = per_realization_variance if np.isfinite(per_realization_variance) else mean
-    return mean, max(s2, mean) / r, 1.0 / (4.0 * r), r
+def estimate_counts(counts):
+    """Mean count per realization and its variance: the rate of :func:`estimate_rate` with one
+    unit of exposure per realization, i.e. the larger of the Poisson mean/r and the sample
+    variance over the realizations s²/r (overdispersion); floor on the square-root scale
+    1/(4r), what a zero count still says; units r."""
+    counts = np.atleast_1d(np.asarray(counts, dtype=float))
+    return estimate_rate(counts, np.ones(counts.size))
 
 
 def estimate_rate(count, exposure):
@@ -536,7 +523,6 @@ class Records:
     grains_exited: list = field(default_factory=list)
     empty_time: list = field(default_factory=list)
     mass_flux: list = field(default_factory=list)
-    core_seconds: list = field(default_factory=list)
     intervals: dict = field(default_factory=lambda: {c: [] for c in CONVENTIONS})
 
     def add_point(self, ds, point: int) -> None:
@@ -553,8 +539,6 @@ class Records:
         self.grains_exited += ds["grains_exited"].values[tasks].astype(float).tolist()
         self.empty_time += ds["empty_time"].values[tasks].astype(float).tolist()
         self.mass_flux += ds["mass_flux"].values[tasks].astype(float).tolist()
-        self.core_seconds += (ds["wall_time"].values[tasks]
-                              + ds["settle_wall_time"].values[tasks]).astype(float).tolist()
         self.intervals["jams"] += iv.observed.tolist()
         self.intervals["jams_with_final"] += iv.observed.tolist() + iv.censored.tolist()
         self.intervals["shakes"] += shaken.tolist()
@@ -580,7 +564,7 @@ class Records:
         if o.statistic == "mass_flux":
             return estimate_mean(self.mass_flux)
         if o.statistic == "jams_per_realization":
-            return estimate_counts(jams.sum(), jams.var(ddof=1) if r > 1 else math.nan, r)
+            return estimate_counts(jams)
         if o.statistic == "jam_rate":
             return estimate_rate(jams, np.asarray(self.flowing_time, float))
         if o.statistic == "jam_probability":
@@ -599,7 +583,8 @@ def wave_seed(cal: Calibration, k: int) -> int:
                % (2**63))
 
 
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """One value as TOML (for the generated grid files)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
@@ -620,14 +605,14 @@ def wave_grid_text(cal: Calibration, k: int, entries: list[dict]) -> str:
              f"service_interval = {s.service_interval!r}", ""]
     if cal.scene:
         lines.append("[scene]")
-        lines += [f"{key} = {_toml_value(v)}" for key, v in sorted(cal.scene.items())]
+        lines += [f"{key} = {toml_value(v)}" for key, v in sorted(cal.scene.items())]
         lines.append("")
     for entry in entries:
         for point in cal.scene_points:
             lines.append("[[grid]]")
             lines.append(f"realizations = {int(entry['realizations'])}")
             values = {**entry["parameters"], **dict(point)}
-            lines += [f"{key} = [{_toml_value(v)}]" for key, v in values.items()]
+            lines += [f"{key} = [{toml_value(v)}]" for key, v in values.items()]
             lines.append("")
     return "\n".join(lines)
 
@@ -660,11 +645,11 @@ def write_wave(cal: Calibration, k: int, hm: hmx.HistoryMatch, plan: hmx.Plan,
 def wave_finished(where: Path) -> bool:
     """Whether a wave's campaign ran to its end (some realizations may have failed) and its
     dataset is written."""
-    try:
-        status = json.loads((where / "status.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return status.get("state") in ("complete", "failures") and (where / "campaign.nc").exists()
+    from campaign.store import Store, read_status
+
+    store = Store(where)
+    status = read_status(store.status_path) or {}
+    return status.get("state") in ("complete", "failures") and store.dataset_path.exists()
 
 
 @dataclass
@@ -676,6 +661,10 @@ class State:
     records: list[list[Records]] = field(default_factory=list)
     """[run][scene point]"""
     u: list = field(default_factory=list)
+    cost: list = field(default_factory=list)
+    """[run] the kernel's estimated core-seconds of one replicate (every scene point). Not the
+    measured wall time: the next wave must follow from the files alone (a rerun of the same
+    calibration plans the same waves), and a shared machine's timings depend on its load."""
     core_seconds: float = 0.0
     wave_rows: list[dict] = field(default_factory=list)
 
@@ -693,7 +682,10 @@ class State:
             while len(self.records) <= run:
                 self.records.append([Records() for _ in range(n_points)])
                 self.u.append(None)
-            self.u[run] = entry["u"]
+                self.cost.append(None)
+            if self.u[run] is None:
+                self.u[run] = entry["u"]
+                self.cost[run] = expected_replicate_cost(self.cal, at=entry["parameters"])
             for s in range(n_points):
                 self.records[run][s].add_point(ds, t * n_points + s)
         new = sum(1 for e in info["entries"] if e["run"] >= before)
@@ -715,13 +707,8 @@ class State:
                     values[i, j], variances[i, j] = hmx.to_scale(value, var, o.transform, floor)
                     units[i, j] = n
         reps = np.array([min(r.realizations for r in recs) for recs in self.records])
-        # The kernel's estimate, not the measured wall time: the next wave must follow from the
-        # files alone (a rerun of the same calibration plans the same waves), and a noisy,
-        # shared machine's timings would make it depend on the load.
-        cost = np.array([expected_replicate_cost(cal, at=dict(zip(
-            [p.name for p in cal.parameters], self.hm.from_unit(np.array(u, float))[0])))
-            for u in self.u])
-        return hmx.Runs(np.array(self.u, float), reps, values, variances, cost, units)
+        return hmx.Runs(np.array(self.u, float), reps, values, variances,
+                        np.array(self.cost, float), units)
 
 
 def targets(cal: Calibration) -> list[hmx.Target]:

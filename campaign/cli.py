@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     command = argv[0] if argv[0] in SUBCOMMANDS else "run"
     rest = argv[1:] if command in SUBCOMMANDS and argv[0] == command else argv
     try:
-        return {"run": _run, "plan": _plan, "calibrate": _calibrate, "status": _status, "gather": _gather,
-                "report": _report, "bench-ensemble": _bench_ensemble,
+        return {"run": _run, "plan": _plan, "calibrate": _calibrate, "status": _status,
+                "gather": _gather, "report": _report, "bench-ensemble": _bench_ensemble,
                 "warm": _warm, "show": _view, "movie": _view,
                 "export": _view}[command](rest, argv)
     except BrokenPipeError:
@@ -192,12 +192,8 @@ def _run(args: list[str], argv: list[str]) -> int:
     ns = _parse(_run_parser(), args)
     if isinstance(ns, int):
         return ns
-    from campaign.run import parse_deadline
-
-    try:
-        deadline = None if ns.deadline is None else parse_deadline(ns.deadline)
-    except ValueError as exc:
-        print(f"campaign: error: {exc}", file=sys.stderr)
+    deadline, ok = _deadline(ns.deadline, "campaign")
+    if not ok:
         return 2
     options = RunOptions(grid_path=ns.grid, output=ns.output, fresh=ns.fresh,
                          retry_failed=ns.retry_failed, report=not ns.no_report,
@@ -301,15 +297,24 @@ def _calibrate(args: list[str], argv: list[str]) -> int:
     if isinstance(ns, int):
         return ns
     from campaign.calibrate import calibrate
-    from campaign.run import parse_deadline
 
-    try:
-        deadline = None if ns.deadline is None else parse_deadline(ns.deadline)
-    except ValueError as exc:
-        print(f"campaign calibrate: error: {exc}", file=sys.stderr)
+    deadline, ok = _deadline(ns.deadline, "campaign calibrate")
+    if not ok:
         return 2
     return calibrate(ns.file, output=ns.output, fresh=ns.fresh, deadline=deadline,
                      packing_cache=ns.packing_cache, report=not ns.no_report, argv=tuple(argv))
+
+
+def _deadline(value: str | None, prog: str) -> tuple[float | None, bool]:
+    """``--deadline WHEN`` as a time (None without it), and whether it was good (the reason
+    printed when not)."""
+    from campaign.run import parse_deadline
+
+    try:
+        return (None if value is None else parse_deadline(value)), True
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return None, False
 
 
 def _output_parser(prog: str, description: str) -> argparse.ArgumentParser:

@@ -296,18 +296,33 @@ def load_grid(path: str | Path, target_overrides: Mapping[str, Any] | None = Non
     """Read and validate a grid file; raise :class:`GridError` on the first problem.
     ``target_overrides`` ([target] keys from the command line, see :func:`parse_grid`)."""
     path = Path(path)
+    return parse_grid(read_toml_file(path, "grid file"), path, target_overrides)
+
+
+def read_toml_file(path: Path, kind: str) -> str:
+    """The text of a TOML file (a grid or calibration file, ``kind``); GridError when it
+    cannot be read or is not text."""
     try:
-        raw = path.read_bytes()
+        raw = Path(path).read_bytes()
     except OSError as exc:
-        raise GridError(f"cannot read the grid file: {exc.strerror or exc}", path=str(path))
+        raise GridError(f"cannot read the {kind}: {exc.strerror or exc}", path=str(path))
     try:
         # TOML is UTF-8 by definition; decoding here (not with the locale's encoding) also
         # catches a binary file given by mistake, e.g. campaign.nc instead of grid.toml.
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise GridError(f"not a text file: byte {exc.start} is not UTF-8 text; a grid file is "
+        raise GridError(f"not a text file: byte {exc.start} is not UTF-8 text; a {kind} is "
                         "TOML (docs/campaign.md)", path=str(path)) from None
-    return parse_grid(text, path, target_overrides)
+
+
+def load_toml(text: str, where: str) -> tuple[dict, "_Locator"]:
+    """Parsed TOML and the locator of its keys' lines; GridError with the line when the text
+    is not TOML."""
+    try:
+        return tomllib.loads(text), _Locator(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise GridError(f"not valid TOML: {exc}", line=_toml_error_line(str(exc)),
+                        path=where) from None
 
 
 def parse_grid(text: str, path: str | Path = "grid.toml",
@@ -322,12 +337,7 @@ def parse_grid(text: str, path: str | Path = "grid.toml",
 
     path = Path(path)
     where = str(path)
-    locate = _Locator(text)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        line = _toml_error_line(str(exc))
-        raise GridError(f"not valid TOML: {exc}", line=line, path=where) from None
+    data, locate = load_toml(text, where)
 
     def error(message, table=None, key=None, index=None):
         line = locate.find(table, key, index)

@@ -29,11 +29,11 @@ if _llvm.llvm_version_info >= (11,):
     _llvm.set_option("hopperflow", "-vectorize-memory-check-threshold=512")
 
 # Before any module with a cached kernel is imported (Numba fixes a function's cache directory
-# when it is defined): drop stale kernels, and under NUMBA_CACHE_DIR cache this source's own
-# side by side with other versions' (kernel.jitcache).
-from .jitcache import ensure_fresh as _ensure_fresh  # noqa: E402
+# when it is defined): under NUMBA_CACHE_DIR, cache this source's kernels side by side with
+# other versions' (kernel.jitcache).
+from .jitcache import redirect_cache as _redirect_cache  # noqa: E402
 
-_ensure_fresh()
+_redirect_cache()
 
 from .cost import estimate_cost  # noqa: E402
 from .packing import packing_key  # noqa: E402

@@ -12,8 +12,10 @@ Under ``NUMBA_CACHE_DIR`` (a cluster's shared or node-local cache) nothing is de
 kernels are cached in ``<NUMBA_CACHE_DIR>/hopperflow-<source hash>/``, so that two checkouts of
 different versions sharing one cache directory keep their kernels side by side instead of each
 deleting the other's on every start (issue 25) and recompiling. Numba reads the directory from
-``numba.core.config.CACHE_DIR`` when a cached function is defined, so :func:`ensure_fresh`
-points it there before the kernels are first imported.
+``numba.core.config.CACHE_DIR`` when a cached function is defined, so :func:`redirect_cache`
+points it there when ``kernel`` is imported; the stale kernels of the source tree's own cache
+are dropped later, by :func:`ensure_fresh` before the kernels first run (Numba reads a cache
+entry only then), so importing ``kernel`` hashes nothing without ``NUMBA_CACHE_DIR``.
 """
 
 from __future__ import annotations
@@ -123,6 +125,17 @@ def source_cache_dir(current: str | None = None) -> Path | None:
     return Path(root) / f"hopperflow-{current or source_hash()}"
 
 
+def redirect_cache(current: str | None = None) -> None:
+    """Under ``NUMBA_CACHE_DIR``, point Numba at this source's own directory there
+    (:func:`source_cache_dir`); nothing to do (and nothing computed) without it. Called when
+    ``kernel`` is imported, before any cached function is defined."""
+    side_by_side = source_cache_dir(current)
+    if side_by_side is not None:
+        from numba.core import config
+
+        config.CACHE_DIR = str(side_by_side)
+
+
 def ensure_fresh() -> None:
     """Drop cached kernels compiled from other sources than the ones on disk now."""
     global _checked
@@ -130,11 +143,7 @@ def ensure_fresh() -> None:
         return
     _checked = True
     current = source_hash()
-    side_by_side = source_cache_dir(current)
-    if side_by_side is not None:
-        from numba.core import config
-
-        config.CACHE_DIR = str(side_by_side)
+    redirect_cache(current)
     compiled = _kernel_jit_modules()
     for cache in _cache_dirs():
         stamp = cache / "hopperflow-kernel-source.txt"

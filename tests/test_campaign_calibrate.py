@@ -105,7 +105,7 @@ def test_bad_files_are_refused_naming_the_key_and_line(change, key, words):
 
 
 def test_a_poisson_count_of_zero_still_has_a_variance():
-    value, var, floor, units = estimate_counts(0, 0.0, 4)
+    value, var, floor, units = estimate_counts([0, 0, 0, 0])
     assert value == 0 and units == 4
     z, v = hmx.to_scale(value, var, "sqrt", floor)
     assert z == 0 and v == pytest.approx(1 / 16)  # 1/(4r)
