@@ -43,6 +43,7 @@ kernel, so every rule above is unit-tested without running a simulation.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
@@ -299,8 +300,6 @@ class Allocator:
 
     def _refresh(self, state: PointState) -> None:
         """``state`` changed: its committed cost and its place in the choice."""
-        import heapq
-
         part = state.spent() + state.in_flight * state.cost()
         self._committed += part - self._part[state.index]
         self._part[state.index] = part
@@ -365,8 +364,6 @@ class Allocator:
     def choose(self) -> int | None:
         """The point to give the next realization to, or None (all stopped, capped or over
         budget). Deterministic: the highest score, ties to the lower index."""
-        import heapq
-
         heap, committed, passed, best = self._heap, self.committed(), [], None
         while heap:
             _, point, version = heap[0]
@@ -465,8 +462,6 @@ def simulate(allocator: Allocator, draw: Callable[[int, int], Outcome], ranks: i
     ``core_seconds`` of wall time. ``draw(point, realization)`` gives the outcome (e.g. from a
     synthetic truth). Returns (finish time s, point, realization, outcome) in finishing order.
     This is the manager's loop with the clock simulated (for bench.adaptive and the tests)."""
-    import heapq
-
     pending = list(queue)
     running: list[tuple[float, int, int, int, Outcome]] = []  # (finish, seq, point, r, outcome)
     log, clock, seq = [], 0.0, 0

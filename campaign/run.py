@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from campaign.costs import CostEstimateError, point_costs, point_estimates  # noqa: F401
+from campaign.costs import CostEstimateError, point_costs
 from campaign.grid import Grid, GridError, Task, load_grid
 from campaign.history import DONE, FAILED, PENDING, History
 from campaign.store import (OutputInUse, OutputLock, Store, job_id, packing_cache_dir,
