@@ -161,3 +161,32 @@ def garwood_interval(count, exposure, confidence: float = 0.95):
         low = np.where(n > 0, stats.chi2.ppf(alpha / 2, 2 * n) / (2 * exposure), 0.0)
         high = stats.chi2.ppf(1 - alpha / 2, 2 * n + 2) / (2 * exposure)
     return rate, low, high
+
+
+def rate_ratio(count_a, exposure_a, count_b, exposure_b, confidence: float = 0.95):
+    """Exact conditional comparison of two Poisson rates, R = (n_a/E_a)/(n_b/E_b).
+
+    Given the total n = n_a + n_b, n_a is binomial with p = R s/(R s + 1 − s), s the share
+    E_a/(E_a + E_b) of the exposure; the Clopper–Pearson interval of p maps to one of R, and
+    the binomial test of p = s is the test of equal rates.
+
+    Returns
+    -------
+    (ratio, low, high, pvalue) : floats
+        R̂ (NaN when n_b = 0), its exact interval at ``confidence`` (high = inf when n_b = 0,
+        low = 0 when n_a = 0), and the two-sided p-value of R = 1 (1 when n = 0).
+    """
+    from scipy import stats
+
+    n_a, n_b = int(count_a), int(count_b)
+    e_a, e_b = float(exposure_a), float(exposure_b)
+    if e_a <= 0 or e_b <= 0:
+        raise ValueError(f"exposures must be > 0, got {e_a!r} and {e_b!r}")
+    n = n_a + n_b
+    if n == 0:
+        return float("nan"), 0.0, float("inf"), 1.0
+    test = stats.binomtest(n_a, n, e_a / (e_a + e_b))
+    ci = test.proportion_ci(confidence, method="exact")
+    odds = lambda p: p / (1 - p) * e_b / e_a if p < 1 else float("inf")  # noqa: E731
+    ratio = (n_a / e_a) / (n_b / e_b) if n_b else float("nan")
+    return ratio, odds(ci.low), odds(ci.high), float(test.pvalue)

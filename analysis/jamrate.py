@@ -35,7 +35,7 @@ import xarray as xr
 from scipy import stats
 
 from . import data
-from .glm import garwood_interval, poisson_fit
+from .glm import garwood_interval, poisson_fit, rate_ratio
 
 AXES = {
     "time": ("s", "elapsed time since opening"),
@@ -143,6 +143,60 @@ def fit(ds: xr.Dataset, axis: str = "time", n_bins: int = 5, confidence: float =
     out.attrs.update(axis=axis, axis_units=units, axis_long_name=long_name,
                      confidence=confidence, min_jams=min_jams)
     return out
+
+
+def shake_effect(ds: xr.Dataset, confidence: float = 0.95) -> xr.Dataset:
+    """Does a shake change the jam rate after it? Per grid point, the jams per second of flow
+    before a realization's first jam against those after its shakes.
+
+    Before: each realization's first flowing interval, from opening to its first jam (to its
+    end when it never jams), and the jams that end one (one per realization that jams). After:
+    every later flowing interval and jam. Rates per second of flow need no care for censoring
+    (an interval cut by the hopper's emptying is exposure without a jam); the two rates are
+    compared by the exact conditional test of :func:`analysis.glm.rate_ratio`. The later
+    intervals also lie later in the discharge, so read it beside the elapsed-time trend of
+    :func:`fit`.
+
+    Returns
+    -------
+    xarray.Dataset
+        On ``point``: ``jams_before``, ``exposure_before`` (s), ``rate_before`` (s⁻¹),
+        ``jams_after``, ``exposure_after``, ``rate_after``, ``rate_ratio`` (after/before) with
+        ``rate_ratio_low``/``_high`` and ``pvalue`` (equal rates).
+    """
+    pts = data.points(ds)
+    names = ("jams_before", "exposure_before", "rate_before", "jams_after", "exposure_after",
+             "rate_after", "rate_ratio", "rate_ratio_low", "rate_ratio_high", "pvalue")
+    out = {k: np.full(pts.sizes["point"], np.nan) for k in names}
+    for i, point in enumerate(pts["point"].values):
+        n = {"before": 0, "after": 0}
+        exposure = {"before": 0.0, "after": 0.0}
+        for k in data.tasks_of_point(ds, point):
+            jammed = data.jammed_intervals(ds, k)
+            end = float(ds["end_time"].values[k])
+            starts = np.concatenate([[0.0], jammed[:, 1]])
+            stops = np.concatenate([jammed[:, 0], [end]])
+            flowing = np.maximum(stops - starts, 0.0)
+            exposure["before"] += flowing[0]
+            exposure["after"] += flowing[1:].sum()
+            n["before"] += int(len(jammed) > 0)
+            n["after"] += max(len(jammed) - 1, 0)
+        for side in ("before", "after"):
+            out[f"jams_{side}"][i] = n[side]
+            out[f"exposure_{side}"][i] = exposure[side]
+            if exposure[side] > 0:
+                out[f"rate_{side}"][i] = n[side] / exposure[side]
+        if exposure["before"] > 0 and exposure["after"] > 0:
+            (out["rate_ratio"][i], out["rate_ratio_low"][i], out["rate_ratio_high"][i],
+             out["pvalue"][i]) = rate_ratio(n["after"], exposure["after"], n["before"],
+                                            exposure["before"], confidence)
+    units = {"exposure_before": "s", "exposure_after": "s", "rate_before": "s-1",
+             "rate_after": "s-1"}
+    result = xr.Dataset(coords=pts.coords)
+    for name, values in out.items():
+        result[name] = ("point", values, {"units": units.get(name, "1")})
+    result.attrs.update(confidence=confidence)
+    return result
 
 
 def _exposure_samples(ds, tasks, axis):

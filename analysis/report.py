@@ -44,7 +44,8 @@ from .page import Page, json_value
 from .report_options import add_report_options, report_options
 from .report_text import (CONVERGENCE_METHOD, FLUX_METHOD, JAMPROB_METHOD, RATE_METHOD,
                           SURVIVAL_METHOD, allocation_text, convergence_text, flux_text,
-                          jamprob_text, rate_text, status_text, survival_text, target_text)
+                          jamprob_text, rate_text, shake_effect_text, status_text, survival_text,
+                          target_text)
 
 REPORT_DIR = "report"
 
@@ -211,6 +212,14 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
                 f" (trend: d ln(rate)/d{'t, s⁻¹' if axis == 'time' else 'N'})")
             page.figure(report_dir, f"jam_rate_{axis}", figures.jam_rate(rate),
                         "Jams per second of flow in bins of equal flowing time.")
+        effect = jamrate.shake_effect(ds, confidence)
+        fits["jam_rate"]["shake_effect"] = _records(effect)
+        rate_texts.append(shake_effect_text(effect))
+        page.table(report_dir, "jam_rate_shakes", tables.flat(effect, [
+            "jams_before", "exposure_before", "rate_before", "jams_after", "exposure_after",
+            "rate_after", "rate_ratio", "rate_ratio_low", "rate_ratio_high", "pvalue"]),
+            "Jams per second of flow before each realization's first jam and after its shakes "
+            "(ratio after/before, exact conditional interval and test of equal rates)")
         page.add_summary(" ".join(rate_texts))
 
     # --- jam probability ---------------------------------------------------------------------

@@ -18,7 +18,9 @@ SURVIVAL_METHOD = (
 RATE_METHOD = (
     "Jams per second of flow in bins of equal flowing time (jammed and shaking periods are not "
     "exposure). Constant rate tested against a piecewise-constant rate (χ², B − 1 d.o.f.) and "
-    "against a log-linear trend (χ², 1 d.o.f.).")
+    "against a log-linear trend (χ², 1 d.o.f.). Whether a shake changes the rate: jams per "
+    "second of flow before each realization's first jam against after its shakes, the exact "
+    "conditional rate-ratio test.")
 
 JAMPROB_METHOD = (
     "Jams per grain discharged, exact intervals; zero-jam points give upper bounds. Poisson GLM "
@@ -116,6 +118,21 @@ def rate_text(rate, axis, confidence) -> str:
     if rejected:
         text += " (" + "; ".join(data.describe_point(rate, i) for i in rejected) + ")"
     return text + "."
+
+def shake_effect_text(effect) -> str:
+    """One sentence on the points whose rate after shakes differs from the rate before."""
+    p = effect["pvalue"].values
+    tested = np.isfinite(p) & (effect["jams_before"].values + effect["jams_after"].values >= 10)
+    if not tested.any():
+        return "Before and after shakes: no point has enough jams to compare the rates."
+    differ = [i for i in np.flatnonzero(tested) if p[i] < 0.05]
+    text = (f"After shakes against before the first jam: the rate differs (p < 0.05) at "
+            f"{len(differ)} of {int(tested.sum())} points with 10 jams or more")
+    if differ:
+        text += " (" + "; ".join(f"{data.describe_point(effect, i)}: ×"
+                                 f"{effect['rate_ratio'].values[i]:.2g}" for i in differ) + ")"
+    return text + "."
+
 
 def curve_name(fit, c) -> str:
     parts = []

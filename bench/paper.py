@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.glm import rate_ratio
 from bench.options import scene_overrides
 
 TABLE_2 = [
@@ -160,12 +161,20 @@ def jam_statistics(runs: list[dict], outlet_width: float) -> dict:
         out["published_mean_survival"] = survival
         out["published_jams_per_realization"] = count / TABLE_3_REALIZATIONS
         for key in ("jams", "shakes"):
-            # Equal rates per realization: given the total, our count is binomial with the
-            # share of realizations that are ours.
-            total = out[key] + count
-            out[f"{key}_rate_ratio"] = (out[key] / n) / (count / TABLE_3_REALIZATIONS)
-            out[f"{key}_rate_pvalue"] = float(stats.binomtest(
-                out[key], total, n / (n + TABLE_3_REALIZATIONS)).pvalue) if total else 1.0
+            # Equal rates per realization, the realizations as exposure.
+            (out[f"{key}_rate_ratio"], out[f"{key}_rate_ratio_low"],
+             out[f"{key}_rate_ratio_high"], out[f"{key}_rate_pvalue"]) = rate_ratio(
+                out[key], n, count, TABLE_3_REALIZATIONS)
+    # Does a shake change the rate? Before each run's first jam against after its shakes.
+    before = sum(r["survival_time"][0] if r["n_jams"] else r["final_flow_time"] for r in ok)
+    after = flowing - before
+    jammed = sum(1 for r in ok if r["n_jams"])
+    out.update(jams_before_first=jammed, flowing_before_first=before,
+               jams_after_shakes=jams - jammed, flowing_after_shakes=after)
+    if before > 0 and after > 0:
+        (out["after_shakes_rate_ratio"], out["after_shakes_rate_ratio_low"],
+         out["after_shakes_rate_ratio_high"], out["after_shakes_pvalue"]) = rate_ratio(
+            jams - jammed, after, jammed, before)
     return out
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from analysis import jamprob, jamrate, synthetic
+from analysis import data, jamprob, jamrate, synthetic
 from analysis.glm import garwood_interval, poisson_fit
 
 WIDTHS = tuple(np.linspace(0.028, 0.044, 5))
@@ -130,3 +130,50 @@ def test_jams_at_a_single_width_give_no_fit():
     fit = jamprob.fit(ds)
     assert np.isnan(fit["coefficient"].values).all()
     assert "single outlet width" in str(fit["verdict"].values[0])
+
+
+def test_rate_ratio_interval_and_test():
+    from analysis.glm import rate_ratio
+
+    # Equal rates: ratio 1, p = 1; exposure share enters as the binomial's p.
+    r, low, high, p = rate_ratio(20, 10.0, 20, 10.0)
+    assert r == pytest.approx(1.0) and low < 1 < high and p == pytest.approx(1.0)
+    # 40 jams in 10 s against 10 in 10 s: a fourfold rate, far outside equality.
+    r, low, high, p = rate_ratio(40, 10.0, 10, 10.0)
+    assert r == pytest.approx(4.0) and 1.9 < low < 4 < high < 10 and p < 1e-4
+    # Coverage of the exact interval over Poisson draws at a true ratio of 2.
+    rng = np.random.default_rng(3)
+    covered = 0
+    for _ in range(400):
+        a, b = rng.poisson(2 * 3.0 * 5), rng.poisson(3.0 * 7)
+        _, lo, hi, _ = rate_ratio(a, 5.0, b, 7.0)
+        covered += lo <= 2.0 <= hi
+    assert covered / 400 >= 0.93
+    assert rate_ratio(0, 1.0, 0, 1.0)[3] == 1.0
+    with pytest.raises(ValueError, match="exposures"):
+        rate_ratio(1, 0.0, 1, 1.0)
+
+
+def test_shake_effect_splits_the_flowing_time_at_the_first_jam():
+    from analysis import survival
+
+    ds = synthetic.make_campaign(outlet_widths=(0.030, 0.034), wall_angles=(60.0,),
+                                 n_realizations=5, n_failed=1, seed=4)
+    effect = jamrate.shake_effect(ds)
+    for i, point in enumerate(effect["point"].values):
+        iv = survival.intervals(ds, point)
+        total = float(effect["exposure_before"][i] + effect["exposure_after"][i])
+        assert total == pytest.approx(iv.exposure, rel=1e-9)
+        assert effect["jams_before"][i] + effect["jams_after"][i] == iv.observed.size
+        jammed = sum(int(ds["jam_count"].values[k] > 0) for k in data.tasks_of_point(ds, point))
+        assert int(effect["jams_before"][i]) == jammed
+
+
+def test_shake_effect_holds_its_size_under_a_constant_rate():
+    rejects, n_draws = 0, 120
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=(0.030,), wall_angles=(60.0,),
+                                     n_realizations=6, seed=100 + seed)
+        rejects += float(jamrate.shake_effect(ds)["pvalue"][0]) < 0.05
+    low, high = _band(0.05, n_draws)
+    assert rejects / n_draws <= high

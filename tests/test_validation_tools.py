@@ -141,3 +141,25 @@ def test_fidelity_jam_rate_pools_the_seeds_per_second_of_flow():
     assert out["shakes_per_jam_2.7cm"] == 2.0
     none = fidelity.jam_rate([{"jams_in_window": 0, "flowing_time": 0.0}], "x")
     assert math.isnan(none["jam_rate_x"]) and math.isnan(none["shakes_per_jam_x"])
+
+
+def test_paper_jam_statistics_compare_with_table_3_and_split_at_the_first_jam():
+    from bench.paper import jam_statistics
+
+    def run(survival, final):
+        return {"n_jams": len(survival), "shakes": len(survival), "survival_time": survival,
+                "shake_interval": survival, "final_flow_time": final,
+                "flowing_time": sum(survival) + final}
+
+    runs = [run([2.0, 1.0, 3.0], 4.0), run([5.0], 2.0), run([], 9.0)]
+    out = jam_statistics(runs, 0.027)
+    assert out["jams"] == 4 and out["realizations"] == 3
+    # 4 jams in 3 realizations against 261 in 40: the ratio of rates per realization.
+    assert out["jams_rate_ratio"] == pytest.approx((4 / 3) / (261 / 40))
+    assert out["jams_rate_ratio_low"] < out["jams_rate_ratio"] < out["jams_rate_ratio_high"]
+    assert out["jams_rate_pvalue"] < 0.05
+    # Before the first jam: 2 + 5 + 9 s and 2 jams; after: the other 10 s of flow and 2 jams.
+    assert out["flowing_before_first"] == pytest.approx(16.0)
+    assert out["flowing_after_shakes"] == pytest.approx(10.0)
+    assert (out["jams_before_first"], out["jams_after_shakes"]) == (2, 2)
+    assert out["after_shakes_rate_ratio"] == pytest.approx((2 / 10) / (2 / 16))
