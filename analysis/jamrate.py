@@ -90,6 +90,10 @@ def fit(ds: xr.Dataset, axis: str = "time", n_bins: int = 5, confidence: float =
             verdicts.append("no flowing time recorded")
             continue
         per["constant_rate"][i] = n_total / weights.sum()
+        if np.ptp(values) == 0:
+            # A recirculating hopper holds its N: nothing to bin along it.
+            verdicts.append(f"{AXES[axis][1]} does not change (a recirculating hopper?)")
+            continue
         bins = int(np.clip(n_total // 5, 2, n_bins))
         edges = _equal_exposure_edges(values, weights, bins, axis)
         counts = np.histogram(jam_values, edges)[0].astype(float)

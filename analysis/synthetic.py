@@ -348,6 +348,9 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
            "detection_time": jams[:, 2], "survival_time": jams[:, 3],
            "shakes": jams[:, 4].astype(np.int64),
            "jam_grains_remaining": jams[:, 5].astype(np.int64)}
+    # Discharges: the grains gone are the ones discharged.
+    owner_grains = np.asarray(per_task["n_grains"], dtype=float)[jam["jam_task"]]
+    jam["jam_grains_discharged"] = (owner_grains - jams[:, 5]).astype(np.int64)
     shakes = np.array(shake_rows, dtype=float).reshape(-1, 2)
     shake = {"shake_task": shakes[:, 0].astype(np.int64), "shake_start": shakes[:, 1]}
     # Counted between shakes as the gather counts them, task by task.

@@ -98,7 +98,8 @@ def outcome_from_result(result: Mapping[str, Any]) -> Outcome:
     exit_time = np.asarray(result.get("exit_time", []), dtype=float)
     return outcome(
         n_jams=np.atleast_1d(np.asarray(result.get("jam_time", []), dtype=float)).size,
-        grains_discharged=int(np.isfinite(exit_time).sum()),
+        grains_discharged=(int(result["grains_discharged"]) if "grains_discharged" in result
+                           else int(np.isfinite(exit_time).sum())),
         survival_time=result.get("survival_time", []),
         final_flow_time=number("final_flow_time"), mass_flux=number("mass_flux"),
         empty_time=number("empty_time"), wall_time=number("wall_time"),

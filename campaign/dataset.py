@@ -108,6 +108,9 @@ def build_dataset(store: Store, grid: Grid):
         for key in ("jam_time", "detection_time", "survival_time", "shakes",
                     "jam_grains_remaining"):
             jams[key].append(a[key])
+        jams["jam_grains_discharged"].append(_jam_grains_discharged(
+            a.get("jam_grains_discharged"), a["jam_grains_remaining"],
+            points[tasks[k].point].scene_dict["n_grains"]))
         shakes["shake_task"].append(np.full(a["shake_start"].size, k, dtype=np.int64))
         shakes["shake_start"].append(a["shake_start"])
         interval, repeat = schema.shake_intervals(a["shake_start"], a["shakes"],
@@ -181,7 +184,7 @@ SHARD_TASKS = 500
 """Task records per gather-cache shard: a killed gather re-reads fewer task files than this."""
 
 _ARRAYS = ("jam_time", "detection_time", "survival_time", "shakes", "jam_grains_remaining",
-           "shake_start", "sample_time", "grains_remaining")
+           "jam_grains_discharged", "shake_start", "sample_time", "grains_remaining")
 
 
 @dataclass
@@ -217,7 +220,9 @@ def read_task_record(store: Store, task, scene: dict[str, Any]) -> TaskRecord | 
     scalars["mean_diameter"] = float(diameters.mean()) if diameters.size else math.nan
     scalars["grain_mass"] = float(np.sum(disk_mass(scene["density"], scene["thickness"],
                                                    diameters)))
-    scalars["grains_exited"] = int(np.isfinite(np.asarray(r["exit_time"], dtype=float)).sum())
+    # A recirculated grain leaves many times: the kernel's count, where the file has it.
+    scalars["grains_exited"] = int(r["grains_discharged"]) if "grains_discharged" in r else \
+        int(np.isfinite(np.asarray(r["exit_time"], dtype=float)).sum())
     scalars["n_steps"] = int(r["n_steps"])
     scalars["grain_steps"] = int(r["grain_steps"])
     # Task files written before the settling cost was recorded lack these: missing.
@@ -229,12 +234,22 @@ def read_task_record(store: Store, task, scene: dict[str, Any]) -> TaskRecord | 
               "grains_remaining": np.asarray(r["grains_remaining"], dtype=np.int64)}
     for key in ("detection_time", "survival_time", "shakes", "jam_grains_remaining"):
         arrays[key] = np.atleast_1d(np.asarray(r[key]))
+    arrays["jam_grains_discharged"] = _jam_grains_discharged(
+        r.get("jam_grains_discharged"), arrays["jam_grains_remaining"], scene["n_grains"])
     scalars["n_jams"] = arrays["jam_time"].size
     scalars["final_flow_censored"] = int(_float(r.get("final_flow_time")) > 0)
     fields = None
     if isinstance(r.get("fields"), dict):
         fields = {name: np.asarray(value) for name, value in r["fields"].items()}
     return TaskRecord(scalars, arrays, fields)
+
+
+def _jam_grains_discharged(logged, remaining, n_grains) -> np.ndarray:
+    """Grains discharged at each jam: as logged, or (task files and gather caches from before
+    recirculation, all discharges) the grains gone, N − grains remaining."""
+    if logged is not None:
+        return np.atleast_1d(np.asarray(logged, dtype=np.int64))
+    return int(n_grains) - np.atleast_1d(np.asarray(remaining, dtype=np.int64))
 
 
 def task_records(store: Store, grid: Grid, tasks) -> list[TaskRecord | None]:

@@ -30,10 +30,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-STATUSES = ("empty", "unjammable", "stalled", "jammed", "time_limit", "failed", "pending")
-"""Every task status, in the order of their flag values 0 … 6 (``status`` variable)."""
+STATUSES = ("empty", "unjammable", "stalled", "jammed", "time_limit", "jam_target",
+            "grain_target", "failed", "pending")
+"""Every task status, in the order of their flag values 0 … 8 (``status`` variable)."""
 
-FINISHED_STATUSES = STATUSES[:5]
+FINISHED_STATUSES = STATUSES[:7]
 """Statuses of a realization that ran to its end: the kernel's final statuses (the others are
 ``failed``, the task raised, and ``pending``, not run or not finished yet)."""
 
@@ -151,7 +152,8 @@ VARIABLES: dict[str, Variable] = {
     "packing_fraction": _task("f8", "1", "area fraction of the settled packing"),
     "mean_diameter": _task("f8", "m", "mean grain diameter"),
     "grain_mass": _task("f8", "kg", "total mass of the grains"),
-    "grains_exited": _task("i8", "1", "grains that left the hopper", missing=True),
+    "grains_exited": _task("i8", "1", "grains that left the hopper (every exit of a "
+                           "recirculated grain counts)", missing=True),
     "wall_time": _task("f8", "s", "wall-clock time of the discharge"),
     "settle_wall_time": _task("f8", "s", "wall-clock time of settling (0 if the packing was "
                                          "cached)"),
@@ -191,6 +193,9 @@ VARIABLES: dict[str, Variable] = {
                                             "unjammable run)"),
     "jam_grains_remaining": Variable(("jam",), "i8", "1", "grains in the system when the jam "
                                                           "began"),
+    "jam_grains_discharged": Variable(("jam",), "i8", "1", "grains discharged since opening "
+                                      "when the jam was detected (every exit of a recirculated "
+                                      "grain counts)"),
     # shake
     "shake_task": Variable(("shake",), "i8", "1", "index on task of the shake's task"),
     "shake_start": Variable(("shake",), "f8", "s", "start time of the shake"),
@@ -251,6 +256,9 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
                            "unstable"),
     "neighbour_skin": ("1", "Verlet-list skin in small-grain diameters"),
     "max_time": ("s", "simulated time limit"),
+    "recirculate": ("1", "1 if grains that leave are put back on the fill (a stationary hopper)"),
+    "target_jams": ("1", "jams at which a run ends (0: no target)"),
+    "target_grains": ("1", "grains discharged at which a run ends (0: no target)"),
     "settle_speed": ("m s-1", "speed below which the packing counts as settled"),
     "max_settle_time": ("s", "longest allowed settling"),
     "jam_detection": ("1", "jams monitored (1) or not (0)"),

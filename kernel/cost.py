@@ -19,6 +19,13 @@ fitted to the default scene's full discharges at θ = 45° (Table 4, docs/valida
 D = 2.7 cm, 13.95 s at 4.5 cm; the 60° hopper empties about 16 % faster). Rough by design: it
 ranks tasks and plans core-hours, jams and the wall angle aside."""
 
+JAM_PROBABILITY_2P7CM = 7.9e-4
+JAM_PROBABILITY_DECAY = 427.0
+"""Jams per grain discharged ≈ JAM_PROBABILITY_2P7CM · exp(−JAM_PROBABILITY_DECAY (D − 2.7 cm))
+(D in m), for pricing a run that ends at a number of jams: a least-squares line through
+log(jams/grains) of Kondic's Table 3 at θ = 45° (261 jams in 40 × 8,750 grains at 2.7 cm, 8 at
+3.5 cm; ../shared/PAPER.md). A rough prior, wall angle and material aside."""
+
 SETTLE_PER_FALL = 4.3
 SETTLE_OFFSET = -0.6
 """Settling time ≈ SETTLE_PER_FALL × t_f + SETTLE_OFFSET (s), t_f the free fall of the fill."""
@@ -34,7 +41,11 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     counted for every realization, also those whose packing will come from the cache: the
     recorded cost of a cached packing is its settling's (``packing_settle_wall_time``). The
     discharge as N over a 2D Beverloo rate with C = BEVERLOO_C, k = BEVERLOO_K (grains at area
-    fraction 0.82), capped at max_time, at N/2 grains on average. Returns grain_steps, simulated_time (s) and core_seconds at the given rate.
+    fraction 0.82), capped at max_time, at N/2 grains on average. A recirculating run (or one
+    with a target) lasts until its first target: target_grains over the same rate, or
+    target_jams over :func:`jam_probability`, capped at max_time, at all N grains throughout
+    when recirculating. Returns grain_steps, simulated_time (s) and core_seconds at the given
+    rate.
     """
     d = (scene.small_fraction * scene.small_diameter
          + (1 - scene.small_fraction) * scene.large_diameter)
@@ -44,7 +55,28 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     settle = max(SETTLE_PER_FALL * fall + SETTLE_OFFSET, fall + 0.1)
     opening = max(scene.outlet_width - BEVERLOO_K * d, 0.2 * d)
     grains_per_second = BEVERLOO_C * (0.82 / (math.pi * d**2 / 4)) * math.sqrt(GRAVITY) * opening**1.5
-    discharge = min(scene.n_grains / grains_per_second, scene.max_time)
-    grain_steps = (settle * scene.n_grains + discharge * 0.5 * scene.n_grains) / scene.time_step
+    if scene.recirculate:
+        # The fill stays full; the run lasts until its first target.
+        grains = math.inf
+        if scene.target_grains:
+            grains = scene.target_grains
+        if scene.target_jams:
+            grains = min(grains, scene.target_jams / jam_probability(scene.outlet_width))
+        discharge = min(grains / grains_per_second, scene.max_time)
+        mean_grains = scene.n_grains
+    else:
+        grains = scene.target_grains or scene.n_grains
+        if scene.target_jams:
+            grains = min(grains, scene.target_jams / jam_probability(scene.outlet_width))
+        discharge = min(grains / grains_per_second, scene.max_time)
+        # Averaged over the discharge, at N/2 when it runs to the end.
+        mean_grains = scene.n_grains - 0.5 * min(grains, scene.n_grains)
+    grain_steps = (settle * scene.n_grains + discharge * mean_grains) / scene.time_step
     return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
             "core_seconds": grain_steps / grain_steps_per_second}
+
+
+def jam_probability(outlet_width: float) -> float:
+    """Rough jams per grain discharged at outlet width D (m), for pricing (see
+    JAM_PROBABILITY_2P7CM)."""
+    return JAM_PROBABILITY_2P7CM * math.exp(-JAM_PROBABILITY_DECAY * (outlet_width - 0.027))

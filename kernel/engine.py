@@ -258,7 +258,7 @@ def _first_fault(alive, corrected, n, survey_constants):
 
 
 @njit(cache=True, inline="always")
-def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt):
+def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt, fs, ist):
     """Park the live grains among rows first..last that fell through the exit line (their
     derivatives, their rows and their kinematics), recording their exit time t (s)."""
     corrected = rows[2]
@@ -266,6 +266,8 @@ def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, in
     for i in range(first, last + 1):
         if alive[i] and corrected[L.C_Y, i] - disp_y < exit_y:
             exit_time[grain_id[i]] = t
+            ist[L.S_N_EXITS] += 1
+            fs[L.F_EXIT_MASS] += mass[i]
             alive[i] = 0
             for k in range(5):
                 x[i, k, 0] = 0.0
@@ -276,6 +278,100 @@ def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, in
             rows[0][:, i] = 0.0
             rows[1][:, i] = 0.0
             rows[0][0, i] = x[i, 0, 0]
+
+
+@njit(cache=True, inline="always")
+def _next_uniform(ist):
+    """The next number in (0, 1) of the insertion places' generator (MINSTD, Park & Miller
+    1988), its state in ist[S_RNG]: deterministic, so a recirculating run is reproducible and
+    continues bit-identically from a checkpoint."""
+    ist[L.S_RNG] = (ist[L.S_RNG] * 48271) % 2147483647
+    return ist[L.S_RNG] / 2147483647.0
+
+
+@njit(cache=True, inline="always")
+def _landing_height(x_c, r, i, rows, radius, alive, n, wall_base, r_w, disp_x, disp_y):
+    """Where a grain of radius r dropped at hopper-frame x_c would first touch a grain (other
+    than i) or a wall particle: (hopper-frame height of its centre then (m), the row of the
+    grain it would touch, −1 for a wall particle)."""
+    corrected = rows[2]
+    top = -math.inf
+    under = -1
+    for j in range(n):
+        if alive[j] and j != i:
+            dx = corrected[L.C_X, j] - disp_x - x_c
+            reach = r + radius[j]
+            if abs(dx) < reach:
+                h = corrected[L.C_Y, j] - disp_y + math.sqrt(reach * reach - dx * dx)
+                if h > top:
+                    top = h
+                    under = j
+    for w in range(wall_base.shape[0]):
+        dx = wall_base[w, 0] - x_c
+        reach = r + r_w
+        if abs(dx) < reach:
+            h = wall_base[w, 1] + math.sqrt(reach * reach - dx * dx)
+            if h > top:
+                top = h
+                under = -1
+    return top, under
+
+
+INSERT_TRIES = 16
+"""Places drawn for a recirculated grain before it is put on whatever is under the last one."""
+AIRBORNE_TIME = 0.05
+"""A grain put back less than this long ago (s) may still be in the air: a place on top of it
+is not on the surface, and is drawn again. Without this, grains put back onto grains still
+falling onto the fill stacked into a column that rose out of a narrow hopper."""
+
+
+@njit(cache=True, inline="always")
+def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, prm, fs, ist):
+    """Put the live grains among rows first..last that fell through the exit line back on the
+    fill: at rest, at a random x across the hopper, just above the highest grain or wall
+    particle under it, provided that is no grain put back moments ago (a free place on the
+    surface), recording their exit time t (s). The lists are rebuilt before the next force
+    pass (the grains moved across the hopper)."""
+    corrected = rows[2]
+    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+    wall_base = walls[0]
+    disp_x = fs[L.F_DISP_X]
+    disp_y = fs[L.F_DISP_Y]
+    half_width = prm[L.P_INSERT_HALF_WIDTH]
+    r_w = prm[L.P_WALL_RADIUS]
+    n = ist[L.S_N]
+    for i in range(first, last + 1):
+        if alive[i] and corrected[L.C_Y, i] - disp_y < exit_y:
+            ist[L.S_N_EXITS] += 1
+            fs[L.F_EXIT_MASS] += mass[i]
+            r = radius[i]
+            x_c = 0.0
+            top = 0.0
+            for attempt in range(INSERT_TRIES):
+                x_c = (2.0 * _next_uniform(ist) - 1.0) * (half_width - r)
+                top, under = _landing_height(x_c, r, i, rows, radius, alive, n, wall_base, r_w,
+                                             disp_x, disp_y)
+                # (A grain never put back has a NaN exit time: it is part of the fill.)
+                if under < 0 or not t - exit_time[grain_id[under]] < AIRBORNE_TIME:
+                    break
+            exit_time[grain_id[i]] = t
+            # A hair above the surface (1 % of the radius): no overlap, a negligible drop.
+            px, py = x_c + disp_x, top + 0.01 * r + disp_y
+            for k in range(5):
+                x[i, k, 0] = 0.0
+                x[i, k, 1] = 0.0
+                phi[i, k] = 0.0
+            x[i, 0, 0] = px
+            x[i, 0, 1] = py
+            rows[0][:, i] = 0.0
+            rows[1][:, i] = 0.0
+            rows[0][0, i] = px
+            rows[0][1, i] = py
+            corrected[:, i] = 0.0
+            corrected[L.C_X, i] = px
+            corrected[L.C_Y, i] = py
+            store_kinematics(x, phi, 1.0 / prm[L.P_DT], kin, i)
+            ist[L.S_NEED_REBUILD] = 1
 
 
 @njit(cache=True, inline="always")
@@ -322,6 +418,7 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
     gear = iprm[L.I_INTEGRATOR] == L.GEAR4
     lid = iprm[L.I_LID] == 1
     monitor = iprm[L.I_JAM] == 1 and not lid
+    recirculate = iprm[L.I_RECIRCULATE] == 1 and not lid
     fields = iprm[L.I_FIELDS] == 1 and not lid
     skin2 = prm[L.P_SKIN] ** 2
     half_outlet = prm[L.P_HALF_OUTLET]
@@ -413,8 +510,12 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
         if faults > 0:
             return _first_fault(alive, corrected, n, survey_constants)
         if exits > 0:
-            _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y, disp_y,
-                        inv_dt)
+            if recirculate:
+                _recirculate(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
+                             walls, prm, fs, ist)
+            else:
+                _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
+                            disp_y, inv_dt, fs, ist)
         if fuse:
             lo_x = _bits_float(_order_key(key_lo_x))
             hi_x = _bits_float(_order_key(key_hi_x))
@@ -430,7 +531,8 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
         if lid:
             continue
         if t >= fs[L.F_NEXT_SAMPLE] - 0.5 * dt:
-            samples[ist[L.S_N_SAMPLES]] = n_alive
+            # Recirculating, N stays put: the sample is the grains discharged so far instead.
+            samples[ist[L.S_N_SAMPLES]] = ist[L.S_N_EXITS] if recirculate else n_alive
             ist[L.S_N_SAMPLES] += 1
             fs[L.F_NEXT_SAMPLE] += prm[L.P_SAMPLE_INTERVAL]
         if fields and t >= fs[L.F_NEXT_WINDOW] - 0.5 * dt:
@@ -442,9 +544,20 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
             fs[L.F_END_TIME] = t
             return L.EMPTY
         if monitor:
-            status = jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
-                              ist, jam_f, jam_i, shake_log)
+            # A grain put back on the fill is no grain that stayed: the post-shake check
+            # counts the hopper's grains less those put back since opening.
+            status = jam_monitor(t, region_count, above_count,
+                                 in_hopper - (ist[L.S_N_EXITS] if recirculate else 0),
+                                 ist[L.S_N_EXITS] if recirculate else n_alive, prm, iprm, fs,
+                                 ist, jam_f, jam_i, shake_log)
             if status != L.RUNNING:
                 fs[L.F_END_TIME] = t
                 return status
+        if 0 < iprm[L.I_TARGET_EXITS] <= ist[L.S_N_EXITS]:
+            if ist[L.S_PHASE] == L.FLOWING:
+                censor_final_flow(fs, monitor, t)
+            else:
+                fs[L.F_FINAL_FLOW] = 0.0
+            fs[L.F_END_TIME] = t
+            return L.EXIT_TARGET
     return L.CHUNK_DONE

@@ -44,7 +44,8 @@ P_FALL_SPEED = 33   # a grain in the monitor region counts while it falls faster
 P_RIM_X = 34        # |x| of the rim particles' centres, D/2 + r_w, m
 P_RIM_LENGTH = 35   # wall particles within this of a rim centre have μ_rim, m
 P_MU_RIM = 36
-N_PRM = 37
+P_INSERT_HALF_WIDTH = 37  # a recirculated grain's centre goes in |x| < this − its radius, m
+N_PRM = 38
 
 # --- iprm: integer parameters ----------------------------------------------------------------
 I_INTEGRATOR = 0    # 0 gear4, 1 verlet
@@ -64,7 +65,10 @@ I_FIELD_NY = 13
 I_LID = 14          # 1: lid closed (settling): no exits, no monitor
 I_SHAKE_PROFILE = 15  # 0 smooth (A sin²(π s/T)), 1 sine (A sin(2π s/T))
 I_SHAKE_STALLS = 16   # 1: a stall (no flow, nothing over the opening) is shaken like a jam
-N_IPRM = 17
+I_RECIRCULATE = 17    # 1: a grain that leaves is put back on the fill's surface
+I_TARGET_JAMS = 18    # > 0: the run ends when this many jams have been detected
+I_TARGET_EXITS = 19   # > 0: the run ends when this many grains have left
+N_IPRM = 20
 
 GEAR4 = 0
 VERLET = 1
@@ -86,7 +90,8 @@ F_DISP_BUILD_X = 12   # wall displacement at the last neighbour build
 F_DISP_BUILD_Y = 13
 F_FINAL_FLOW = 14     # censored final flowing interval, s
 F_END_TIME = 15
-N_FS = 16
+F_EXIT_MASS = 16      # mass of the grains that left since opening (recirculated ones again), kg
+N_FS = 17
 
 # --- ist: integer scalar state -----------------------------------------------------------------
 S_STEP = 0          # steps since the phase began (time = step · Δt)
@@ -103,8 +108,11 @@ S_N_WPAIRS = 10
 S_REBUILDS = 11
 S_GRAIN_STEPS = 12
 S_NEED_REBUILD = 13
-S_HOPPER_AT_CHECK = 14  # grains in the hopper when the post-shake check began
-N_IST = 15
+S_HOPPER_AT_CHECK = 14  # grains in the hopper when the post-shake check began (less those
+                        # put back by then, when recirculating)
+S_N_EXITS = 15      # grains that left since opening (each exit of a recirculated grain counts)
+S_RNG = 16          # state of the insertion places' generator (MINSTD), in [1, 2^31 − 2]
+N_IST = 17
 
 # monitor phases
 FLOWING = 0
@@ -119,6 +127,8 @@ UNJAMMABLE = 3
 STALLED = 4
 JAMMED = 5
 TIME_LIMIT = 6
+JAM_TARGET = 7      # the scene's target_jams reached (at the last one's detection)
+EXIT_TARGET = 8     # the scene's target_grains reached
 ERR_NONFINITE = 10
 ERR_OVERLAP = 11
 ERR_ESCAPE = 12
@@ -126,7 +136,7 @@ ERR_PAIR_OVERFLOW = 13
 ERR_LOG_OVERFLOW = 14
 
 FINISHED = {EMPTY: "empty", UNJAMMABLE: "unjammable", STALLED: "stalled", JAMMED: "jammed",
-            TIME_LIMIT: "time_limit"}
+            TIME_LIMIT: "time_limit", JAM_TARGET: "jam_target", EXIT_TARGET: "grain_target"}
 ERRORS = {ERR_NONFINITE: "non-finite", ERR_OVERLAP: "overlap", ERR_ESCAPE: "escape",
           ERR_PAIR_OVERFLOW: "buffer-overflow", ERR_LOG_OVERFLOW: "log-overflow"}
 

@@ -78,9 +78,12 @@ def close_field_window(field_acc, field_stats):
 
 
 @njit(cache=True, error_model="numpy")
-def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs, ist, jam_f, jam_i,
-             shake_log):
-    """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status."""
+def jam_monitor(t, region_count, above_count, in_hopper, grains_logged, prm, iprm, fs, ist,
+                jam_f, jam_i, shake_log):
+    """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status.
+
+    ``grains_logged`` goes into a jam's log entry: the grains left in a discharge, the grains
+    discharged so far in a recirculating run."""
     if region_count > 0:
         fs[L.F_LAST_OCCUPIED] = t
     phase = ist[L.S_PHASE]
@@ -100,9 +103,11 @@ def jam_monitor(t, region_count, above_count, in_hopper, n_alive, prm, iprm, fs,
             jam_f[k, 1] = t
             jam_f[k, 2] = jam_start - fs[L.F_FLOW_START]
             jam_i[k, 0] = 0
-            jam_i[k, 1] = n_alive
+            jam_i[k, 1] = grains_logged
             ist[L.S_N_JAMS] = k + 1
             fs[L.F_FINAL_FLOW] = 0.0
+            if 0 < iprm[L.I_TARGET_JAMS] <= k + 1:
+                return L.JAM_TARGET
             if iprm[L.I_SHAKING] == 0:
                 return L.JAMMED
             # The jam's shake count is written as each shake starts, so that it is right

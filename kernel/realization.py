@@ -97,6 +97,7 @@ class RunResult:
     survival_time: np.ndarray
     shakes: np.ndarray
     jam_grains_remaining: np.ndarray
+    jam_grains_discharged: np.ndarray
     final_flow_time: float
     ended_in_jam: bool
     shake_start: np.ndarray
@@ -104,6 +105,9 @@ class RunResult:
     grain_diameter: np.ndarray
     sample_time: np.ndarray
     grains_remaining: np.ndarray
+    grains_discharged_series: np.ndarray
+    grains_discharged: int
+    recirculating: bool
     empty_time: float
     end_time: float
     shaking_time: float
@@ -311,7 +315,7 @@ class Realization:
     def _open(self) -> None:
         st = self.state
         self._packing_fraction = packing_fraction(st, self.scene)
-        S.open_outlet(st, self.scene)
+        S.open_outlet(st, self.scene, self.seed)
         _, bin_walls = load_kernels()
         bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"], st["wall_order"])
         self.phase = "flowing"
@@ -389,22 +393,40 @@ class Realization:
         # The flow had not started again after the last jam: it was still being shaken or
         # checked, had no shaking, or could not be unjammed.
         ended_in_jam = bool(n_jams > 0 and (ist[L.S_PHASE] != L.FLOWING
-                                            or self.status in ("jammed", "unjammable")))
+                                            or self.status in ("jammed", "unjammable",
+                                                               "jam_target")))
         blocked = blocked_intervals(jam_f[:, 0], jam_i[:, 0], shake_start, scene.shake_period,
                                      end_time, ended_in_jam)
+        samples = st["samples"][:n_samples].copy()
+        n_total = scene.n_grains
+        if scene.recirculate:
+            # The kernel logs grains discharged where a discharge logs grains left; N stays.
+            discharged, remaining = samples, np.full(n_samples, n_total, np.int64)
+            jam_discharged = jam_i[:, 1].copy()
+            jam_remaining = np.full(n_jams, n_total, np.int64)
+            flowing = float(jam_f[:, 2].sum() + fs[L.F_FINAL_FLOW])
+            # Exits do not end: the mean flux over the flowing time (the stationary state).
+            mass_flux = float(fs[L.F_EXIT_MASS]) / flowing if flowing > 0 else math.nan
+        else:
+            discharged, remaining = n_total - samples, samples
+            jam_discharged = n_total - jam_i[:, 1]
+            jam_remaining = jam_i[:, 1].copy()
+            mass_flux = steady_mass_flux(exit_time, mass, blocked)
         n_steps = int(ist[L.S_STEP])
         grain_steps = int(ist[L.S_GRAIN_STEPS])
         return RunResult(
             status=self.status,
             jam_time=jam_f[:, 0].copy(), detection_time=jam_f[:, 1].copy(),
             survival_time=jam_f[:, 2].copy(), shakes=jam_i[:, 0].copy(),
-            jam_grains_remaining=jam_i[:, 1].copy(),
+            jam_grains_remaining=jam_remaining, jam_grains_discharged=jam_discharged,
             final_flow_time=float(fs[L.F_FINAL_FLOW]), ended_in_jam=ended_in_jam,
             shake_start=shake_start,
             exit_time=exit_time, grain_diameter=st["grain_diameter"].copy(),
-            sample_time=sample_time, grains_remaining=st["samples"][:n_samples].copy(),
+            sample_time=sample_time, grains_remaining=remaining,
+            grains_discharged_series=discharged, grains_discharged=int(ist[L.S_N_EXITS]),
+            recirculating=bool(scene.recirculate),
             empty_time=empty_time, end_time=end_time, shaking_time=shaking_time,
-            mass_flux=steady_mass_flux(exit_time, mass, blocked),
+            mass_flux=mass_flux,
             packing_fraction=self._packing_fraction,
             bulk_density=scene.density * scene.thickness * self._packing_fraction,
             n_steps=n_steps, grain_steps=grain_steps, wall_time=self.wall_time,
@@ -453,7 +475,7 @@ class Realization:
         scene = Scene.from_dict(saved)
         cache = attrs["cache_dir"] or False
         run = cls(scene, int(attrs["seed"]), packing_cache=cache)
-        if st["prm"].shape[0] in (L.P_FALL_SPEED, L.N_PRM - 1):
+        if st["prm"].shape[0] in (L.P_FALL_SPEED, L.P_MU_RIM):
             # Written before the monitor counted only falling grains (without the rim's slots,
             # or with them, after its own): continue under today's rule rather than read the
             # vector off by one.
@@ -463,12 +485,25 @@ class Realization:
             r_w = 0.5 * scene.wall_particle_diameter
             st["prm"] = np.append(st["prm"], [0.5 * scene.outlet_width + r_w, 0.0,
                                               scene.rim_friction])
+        if st["prm"].shape[0] == L.P_INSERT_HALF_WIDTH:
+            # Written before runs could recirculate: the slot of where grains are put back.
+            st["prm"] = np.append(st["prm"], 0.5 * scene.hopper_width)
         if st["prm"].shape[0] != L.N_PRM:
             raise ValueError(f"{path}: checkpoint holds {st['prm'].shape[0]} float parameters, "
                              f"this version has {L.N_PRM}: it was written by another version")
         if st["iprm"].shape[0] == L.I_SHAKE_STALLS:
             # Written before stalls could be shaken: a stall ends the run, as it did then.
             st["iprm"] = np.append(st["iprm"], np.int64(0))
+        if st["iprm"].shape[0] == L.I_RECIRCULATE:
+            # Written before runs could recirculate or stop at a target: a discharge to its end.
+            st["iprm"] = np.append(st["iprm"], np.zeros(L.N_IPRM - L.I_RECIRCULATE, np.int64))
+        for key, size in (("fs", L.N_FS), ("ist", L.N_IST)):
+            if st[key].shape[0] < size:
+                # Written before the exit counters: a discharge's exits are the grains gone.
+                old = st[key].shape[0]
+                st[key] = np.concatenate([st[key], np.zeros(size - old, st[key].dtype)])
+                if key == "ist" and old <= L.S_N_EXITS:
+                    st[key][L.S_N_EXITS] = scene.n_grains - st[key][L.S_N_ALIVE]
         if st["iprm"].shape[0] != L.N_IPRM:
             raise ValueError(f"{path}: checkpoint holds {st['iprm'].shape[0]} integer "
                              f"parameters, this version has {L.N_IPRM}: it was written by "

@@ -199,6 +199,16 @@ class Scene:
     # --- procedure ----------------------------------------------------------------------------
     max_time: float = 200.0
     """Simulated time after opening at which a run stops with status "time_limit", s."""
+    recirculate: bool = False
+    """False: a discharge, the hopper empties. True: a grain that leaves is put back at the top
+    of the fill, at rest, at a random free place on its surface, so the fill and the outlet
+    are stationary; the run ends at ``target_jams``, ``target_grains`` or ``max_time``, the
+    first reached (docs/model.md, "Recirculating hopper")."""
+    target_jams: int = 0
+    """End the run (status "jam_target") at the detection of this many jams; 0: no target."""
+    target_grains: int = 0
+    """End the run (status "grain_target") when this many grains have left (each exit of a
+    recirculated grain counts); 0: no target."""
     settle_speed: float = 0.005
     """The packing counts as settled once no grain moves faster than this, m/s."""
     max_settle_time: float = 10.0
@@ -553,6 +563,14 @@ def _validate(s: Scene) -> None:
     _require(s.shake_amplitude >= 0.0, "shake_amplitude",
              f"must be >= 0, got {s.shake_amplitude!r}")
     _require(s.max_shakes >= 1, "max_shakes", f"must be at least 1, got {s.max_shakes!r}")
+    for key in ("target_jams", "target_grains"):
+        _require(0 <= getattr(s, key) < 2**62, key,
+                 f"must be >= 0 (0: no target), got {getattr(s, key)!r}")
+    _require(s.target_jams == 0 or s.jam_detection, "target_jams",
+             f"= {s.target_jams} needs jam_detection = true (no jam is seen without it)")
+    _require(s.recirculate or s.target_grains <= s.n_grains, "target_grains",
+             f"= {s.target_grains} exceeds the n_grains = {s.n_grains} a discharge has; set "
+             "recirculate = true to discharge more")
     _require(s.neighbour_skin <= 1.0, "neighbour_skin",
              f"must be at most 1 small diameter (the neighbour lists hold 8 partners per grain), "
              f"got {s.neighbour_skin!r}")

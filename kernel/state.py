@@ -127,6 +127,10 @@ def parameters(scene: Scene, hopper, lid_closed: bool) -> tuple[np.ndarray, np.n
     iprm[L.I_FIELD_NY] = (math.ceil((hopper.wall_top - prm[L.P_FIELD_Y_LO]) / fcell)
                           if scene.fields else 0)
     iprm[L.I_LID] = int(lid_closed)
+    prm[L.P_INSERT_HALF_WIDTH] = 0.5 * scene.hopper_width
+    iprm[L.I_RECIRCULATE] = int(scene.recirculate)
+    iprm[L.I_TARGET_JAMS] = scene.target_jams
+    iprm[L.I_TARGET_EXITS] = scene.target_grains
     return prm, iprm
 
 
@@ -200,8 +204,15 @@ def new_state(scene: Scene, seed: int) -> State:
     return st
 
 
-def open_outlet(st: State, scene: Scene) -> None:
-    """Remove the lid, switch to the scene's own restitution and start the clock at t = 0."""
+def open_outlet(st: State, scene: Scene, seed: int = 0) -> None:
+    """Remove the lid, switch to the scene's own restitution and start the clock at t = 0;
+    ``seed`` seeds where a recirculating run puts its grains back."""
+    # A packing cached by an earlier version has shorter scalar-state vectors: the slots it
+    # lacks are counters that start at zero here anyway.
+    for key, size in (("fs", L.N_FS), ("ist", L.N_IST)):
+        if st[key].shape[0] < size:
+            st[key] = np.concatenate([st[key], np.zeros(size - st[key].shape[0],
+                                                        st[key].dtype)])
     keep = ~st["is_lid"]
     new_index = np.cumsum(keep) - 1
     new_index[~keep] = -1
@@ -230,7 +241,10 @@ def open_outlet(st: State, scene: Scene) -> None:
     ist[L.S_REBUILDS] = 0
     ist[L.S_NEED_REBUILD] = 1
     ist[L.S_PHASE] = L.FLOWING
-    st["samples"][0] = ist[L.S_N_ALIVE]
+    ist[L.S_N_EXITS] = 0
+    fs[L.F_EXIT_MASS] = 0.0
+    ist[L.S_RNG] = 1 + (int(seed) * 2654435761 + 12345) % 2147483646
+    st["samples"][0] = 0 if scene.recirculate else ist[L.S_N_ALIVE]
     ist[L.S_N_SAMPLES] = 1
     fs[L.F_NEXT_SAMPLE] = scene.sample_interval
     fs[L.F_NEXT_WINDOW] = scene.field_window

@@ -462,3 +462,33 @@ def test_adaptive_campaign_survives_kill_9_and_stops_by_the_same_rule(tmp_path):
     for name in ("n_jams", "mass_flux", "empty_time", "status"):
         np.testing.assert_array_equal(ref[name].sel(task=common).values,
                                       got[name].sel(task=common).values)
+
+
+RECIRCULATING = GRID.replace("max_time = 4.0", "max_time = 10.0\nrecirculate = true\n"
+                             "target_grains = 500\npreset = \"fast\"")
+
+
+def test_recirculating_campaign_survives_kill_9_and_counts_every_exit(tmp_path):
+    """A campaign of recirculating realizations (issue 24) under mpirun -n 2, killed -9 and
+    rerun, equals an uninterrupted run; each realization discharges past its target, more
+    grains than the hopper holds."""
+    grid = write_grid(tmp_path, text=RECIRCULATING.format(extra=""))
+    reference = tmp_path / "reference"
+    result = run(grid, reference, None)
+    assert result.returncode == 0, result.stderr
+    output = tmp_path / "out"
+    proc = start(grid, output, 2)
+    wait_for_tasks(output, 2, proc)
+    kill_all(proc)
+    assert 2 <= len(list((output / "tasks").glob("*.h5"))) < 8
+    result = run(grid, output, 2)
+    assert result.returncode == 0, result.stderr
+    assert_same(reference, output)
+    ds = xr.load_dataset(output / "campaign.nc")
+    names = status_names(ds["status"])
+    assert "grain_target" in set(names) <= {"grain_target", "unjammable", "time_limit"}
+    reached = names == "grain_target"
+    assert (ds["grains_exited"].values[reached] >= 500).all()
+    assert (ds["grains_exited"].values[reached] > ds["n_grains"].values[reached]).all()
+    jams = ds["jam_grains_discharged"].values
+    assert jams.size == int(ds["n_jams"].sum()) and (jams >= 0).all()

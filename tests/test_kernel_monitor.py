@@ -179,7 +179,13 @@ def test_a_checkpoint_from_before_the_fall_speed_loads_with_it(tmp_path):
     # The rim's slots came first on one branch: 36 values, the rim's after P_FALL_SPEED - 1.
     with h5py.File(path, "r+") as f:
         del f["prm"]
-        f["prm"] = np.delete(prm, L.P_FALL_SPEED)
+        f["prm"] = np.delete(prm[:L.P_INSERT_HALF_WIDTH], L.P_FALL_SPEED)
+    run = Realization.load_checkpoint(path)
+    np.testing.assert_array_equal(run.state["prm"], prm)
+    # Before recirculation: 37 values, without where grains are put back.
+    with h5py.File(path, "r+") as f:
+        del f["prm"]
+        f["prm"] = prm[:L.P_INSERT_HALF_WIDTH]
     run = Realization.load_checkpoint(path)
     np.testing.assert_array_equal(run.state["prm"], prm)
     with h5py.File(path, "r+") as f:
