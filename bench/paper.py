@@ -178,6 +178,36 @@ def jam_statistics(runs: list[dict], outlet_width: float) -> dict:
     return out
 
 
+def runs_from_campaign(path: str | Path) -> dict[float, list[dict]]:
+    """The finished realizations of a campaign (its directory or campaign.nc) at θ = 45°, per
+    outlet width (m, rounded to 0.1 mm), as :func:`run_one` would have returned them: a
+    campaign run with ``mpirun`` compares with Tables 3 and 4 like the runs of this harness."""
+    from analysis import data
+
+    path = Path(path)
+    ds = data.open_campaign(path / "campaign.nc" if path.is_dir() else path)
+    angle = ds["wall_angle"].values if "wall_angle" in ds else np.full(ds.sizes["task"], np.nan)
+    finished = data.finished_mask(ds).values
+    status = data.status_names(ds["status"])
+    out: dict[float, list[dict]] = {}
+    for k in np.flatnonzero(finished & np.isclose(angle, 45.0)):
+        jams = data.jams_of_tasks(ds, np.array([k]))
+        shakes = (np.flatnonzero(ds["shake_task"].values == k) if "shake_task" in ds
+                  else np.zeros(0, int))
+        survival = [float(v) for v in ds["survival_time"].values[jams]]
+        final = float(np.nan_to_num(ds["final_flow_time"].values[k]))
+        run = {"seed": int(ds["seed"].values[k]), "status": str(status[k]),
+               "empty_time": float(ds["empty_time"].values[k]),
+               "mass_flux": float(ds["mass_flux"].values[k]),
+               "n_jams": len(jams), "shakes": int(shakes.size),
+               "shaking_time": float(ds["shaking_time"].values[k]),
+               "survival_time": survival,
+               "shake_interval": [float(v) for v in ds["shake_interval"].values[shakes]],
+               "final_flow_time": final, "flowing_time": float(sum(survival) + final)}
+        out.setdefault(round(float(ds["outlet_width"].values[k]), 4), []).append(run)
+    return out
+
+
 def summarise(row: dict, runs: list[dict]) -> dict:
     empty = np.array([r["empty_time"] for r in runs])
     flux = np.array([r["mass_flux"] for r in runs])
@@ -264,7 +294,28 @@ def main(argv=None) -> int:
     p.add_argument("--plot", metavar="FILE.png", help="published against measured empty times")
     p.add_argument("--replot", metavar="FILE.json",
                    help="redraw --plot from a --json output of an earlier run (no runs)")
+    p.add_argument("--campaign", metavar="DIR",
+                   help="compare a finished campaign's θ = 45° points with Tables 3 and 4 "
+                        "instead of running (the rows whose D it has)")
     args = p.parse_args(argv)
+    if args.campaign:
+        if args.table != 4:
+            p.error("--campaign compares with Tables 3 and 4: give --table 4")
+        try:
+            found = runs_from_campaign(args.campaign)
+        except (OSError, ValueError) as exc:
+            p.error(f"--campaign: {exc}")
+        rows = [r for r in rows_of(4) if round(r["paper_outlet_width"], 4) in found]
+        if not rows:
+            p.error(f"--campaign: {args.campaign} has no finished θ = 45° realization at a "
+                    "width of Table 4")
+        table = [summarise(r, found[round(r["paper_outlet_width"], 4)]) for r in rows]
+        _print_tables(table, f"Table 4, campaign {args.campaign}")
+        if args.plot:
+            plot(table, 4, args.plot, f"Table 4: campaign {Path(args.campaign).name}")
+        if args.json:
+            print(json.dumps({"table": 4, "campaign": str(args.campaign), "rows": table}))
+        return 0
     if args.replot:
         if not args.plot:
             p.error("--replot needs --plot FILE.png")
@@ -331,7 +382,18 @@ def main(argv=None) -> int:
 
     table = [summarise(rows[k], sorted(results[k], key=lambda r: r["seed"]))
              for k in range(len(rows))]
-    print(f"Table {args.table}, seeds {args.seeds}" + (f", {' '.join(args.set)}" if args.set else ""))
+    _print_tables(table, f"Table {args.table}, seeds {args.seeds}"
+                  + (f", {' '.join(args.set)}" if args.set else ""))
+    if args.plot:
+        plot(table, args.table, args.plot, _title(args.table, seeds, args.set))
+    if args.json:
+        print(json.dumps({"table": args.table, "seeds": seeds, "set": args.set, "rows": table}))
+    return 0
+
+
+def _print_tables(table: list[dict], heading: str) -> None:
+    """Empty times against the paper's, and Table 3's jam statistics where it has the row."""
+    print(heading)
     print(f"{'row':22s} {'paper':>8s} {'here':>16s} {'diff':>7s} {'flux kg/s':>10s} {'jams':>5s}")
     for e in table:
         sd = f" ± {e['empty_time_sd']:.2f}" if math.isfinite(e["empty_time_sd"]) else ""
@@ -354,11 +416,12 @@ def main(argv=None) -> int:
                   f"{j['published_jams_per_realization']:6.2f} {j['jams_rate_pvalue']:6.3f} "
                   f"{j['shakes_per_realization']:12.2f} {j['shakes_rate_pvalue']:6.3f} "
                   f"{j['jams_per_second']:7.3f} {means} {j['published_mean_survival']:6.2f}")
-    if args.plot:
-        plot(table, args.table, args.plot, _title(args.table, seeds, args.set))
-    if args.json:
-        print(json.dumps({"table": args.table, "seeds": seeds, "set": args.set, "rows": table}))
-    return 0
+            if "after_shakes_rate_ratio" in j:
+                print(f"{'':12s} jams/s after shakes against before the first jam: "
+                      f"×{j['after_shakes_rate_ratio']:.2f} "
+                      f"({j['after_shakes_rate_ratio_low']:.2f}-"
+                      f"{j['after_shakes_rate_ratio_high']:.2f}, p = "
+                      f"{j['after_shakes_pvalue']:.2f})")
 
 
 if __name__ == "__main__":

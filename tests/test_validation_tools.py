@@ -163,3 +163,24 @@ def test_paper_jam_statistics_compare_with_table_3_and_split_at_the_first_jam():
     assert out["flowing_after_shakes"] == pytest.approx(10.0)
     assert (out["jams_before_first"], out["jams_after_shakes"]) == (2, 2)
     assert out["after_shakes_rate_ratio"] == pytest.approx((2 / 10) / (2 / 16))
+
+
+def test_paper_comparison_reads_a_finished_campaign(tmp_path, capsys):
+    from analysis import synthetic
+    from bench.paper import main, runs_from_campaign
+
+    ds = synthetic.make_campaign(outlet_widths=(0.027, 0.029, 0.05), wall_angles=(45.0, 60.0),
+                                 n_realizations=3, n_grains=8750, seed=5)
+    ds.to_netcdf(tmp_path / "campaign.nc")
+    found = runs_from_campaign(tmp_path)
+    assert sorted(found) == [0.027, 0.029, 0.05]
+    assert all(len(runs) == 3 for runs in found.values())  # the 60° ones are not Table 4's
+    jams = sum(r["n_jams"] for runs in found.values() for r in runs)
+    at_45 = (ds["wall_angle"].values == 45.0)
+    assert jams == int(ds["n_jams"].values[at_45].sum())
+    assert main(["--campaign", str(tmp_path), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "D = 2.7 cm" in out and "D = 2.9 cm" in out and "D = 5.0 cm" not in out
+    assert "after shakes" in out
+    with pytest.raises(SystemExit):
+        main(["--campaign", str(tmp_path / "nowhere")])
