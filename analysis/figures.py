@@ -220,8 +220,11 @@ def _legend(ax, **kwargs) -> None:
         ax.legend(**kwargs)
 
 
-def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
-    """Jams per grain against D with Garwood bars, both fitted laws and the one-per-hopper line."""
+def jam_probability(points: xr.Dataset, fit: xr.Dataset, critical: xr.Dataset | None = None
+                    ) -> Figure:
+    """Jams per grain against D with Garwood bars, both fitted laws (and the critical law of
+    ``critical`` where it found a finite D_c), the one-per-hopper line, and Kondic's θ = 45°
+    points when a curve is at 45°."""
     if not PointLayout(points).along_width:
         return by_category(points, "jam_probability", "jam_probability_low",
                            "jam_probability_high", "jam probability per grain discharged",
@@ -251,14 +254,30 @@ def jam_probability(points: xr.Dataset, fit: xr.Dataset) -> Figure:
             if np.isfinite(fit["intercept"].sel(law=law).values[c]):
                 ax.plot(100 * grid, jamprob.predict(fit, c, law, grid), style, color=colour,
                         linewidth=1, label=f"{label}: {_law_text(law)}")
+        if critical is not None and np.isfinite(critical["critical_width"].values[c]) \
+                and np.isfinite(critical["critical_width_high"].values[c]):
+            d_c = float(critical["critical_width"].values[c])
+            span = np.linspace(D.min(), min(D.max(), d_c), 100)[:-1]
+            ax.plot(100 * span, jamprob.predict_critical(critical, c, span), "-.", color=colour,
+                    linewidth=1, label=f"{label}: A (D_c − D)^γ, D_c = {100 * d_c:.2f} cm")
         n0 = float(fit["hopper_grains"].values[c])
         if np.isfinite(n0):
             ax.axhline(1 / n0, color="grey", linewidth=0.8, linestyle=":")
+    if "wall_angle" in points.coords and np.isclose(points["wall_angle"].values, 45.0).any():
+        paper = jamprob.published_points(points.attrs.get("confidence", 0.95))
+        ax.errorbar(100 * paper["outlet_width"], paper["jam_probability"],
+                    yerr=[paper["jam_probability"] - paper["low"],
+                          paper["high"] - paper["jam_probability"]],
+                    fmt="s", color="k", mfc="none", capsize=2, markersize=6,
+                    label="Kondic (2014), θ = 45°, Table 3")
+        published = [paper["jam_probability"]]
+    else:
+        published = []
     ax.set_yscale("log")
     # Keep the measured range in view: a steep fitted law must not squash the data.
     seen = np.concatenate([points["jam_probability_low"].values,
                            points["jam_probability"].values,
-                           points["jam_probability_high"].values])
+                           points["jam_probability_high"].values, *published])
     seen = seen[np.isfinite(seen) & (seen > 0)]
     if seen.size:
         ax.set_ylim(seen.min() / 3, seen.max() * 3)

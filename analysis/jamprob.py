@@ -41,6 +41,22 @@ from .glm import garwood_interval, poisson_fit
 LAWS = {"exponential": 1, "gaussian": 2}
 """Jam laws and the power of x = D/d in their exponent."""
 
+KONDIC_2014_45 = {"outlet_width": (0.027, 0.029, 0.031, 0.033, 0.035),
+                  "jams": (261, 124, 48, 26, 8), "realizations": 40, "grains": 8750}
+"""Kondic (2014), Table 3 at θ = 45°: jamming events in 40 discharges of 8,750 grains per
+outlet width (m); none was found above 3.5 cm (../shared/PAPER.md)."""
+
+
+def published_points(confidence: float = 0.95) -> dict[str, np.ndarray]:
+    """The paper's θ = 45° jam probabilities per grain (:data:`KONDIC_2014_45`) with exact
+    intervals, each discharge counted as its 8,750 grains."""
+    k = KONDIC_2014_45
+    exposure = np.full(len(k["jams"]), float(k["realizations"] * k["grains"]))
+    p, low, high = garwood_interval(np.array(k["jams"], float), exposure, confidence)
+    return {"outlet_width": np.array(k["outlet_width"]), "jam_probability": p, "low": low,
+            "high": high}
+
+
 MIN_JAMS = 10
 """Fewer jams than this on a curve: the laws are fitted but not judged."""
 
@@ -203,6 +219,126 @@ def fit(ds: xr.Dataset, confidence: float = 0.95, min_jams: int = MIN_JAMS) -> x
                            {"long_name": "positions on point of the curve's grid points (-1 pad)"})
     out.attrs.update(diameter=diameter, confidence=confidence, min_jams=min_jams)
     return out
+
+
+CRITICAL_GRID = np.geomspace(1e-3, 1e3, 241)
+"""Distances x_c − x_max (mean diameters) from the widest outlet that jammed at which the
+critical law's profile likelihood is evaluated: from a hair beyond it to a thousand diameters,
+where (x_c − x)^γ is an exponential in x to within the data's reach."""
+
+
+def critical_fit(ds: xr.Dataset, confidence: float = 0.95,
+                 laws: xr.Dataset | None = None) -> xr.Dataset:
+    """A divergence at a finite outlet width, fitted per curve against the two smooth laws.
+
+    The critical law: the mean number of grains between jams ⟨s⟩ = 1/p diverges as
+    (D_c − D)^−γ (as Zuriguel et al. 2005 proposed for silos), so p = A (x_c − x)^γ below
+    x_c = D_c/d and no jam above it. For a fixed x_c it is a Poisson GLM in log(x_c − x) (the
+    realizations at x ≥ x_c have no jams, or x_c is impossible); x_c is profiled over
+    :data:`CRITICAL_GRID` beyond the widest outlet that jammed. As x_c → ∞ with γ/x_c fixed the
+    law becomes the exponential, so a profile that keeps rising to the end of the grid says the
+    data want no finite D_c: only a lower bound is reported. Three parameters against two: AIC
+    compares it with the exponential and gaussian laws of :func:`fit` (``laws``, computed if
+    not given).
+
+    Returns
+    -------
+    xarray.Dataset
+        On ``curve``: ``critical_width`` D_c (m) with ``critical_width_low``/``_high`` (the
+        profile-likelihood interval at ``confidence``; high = inf when unbounded),
+        ``exponent`` γ, ``log_amplitude`` log A, ``loglik``, ``aic``, ``delta_aic`` (against
+        the best of all three laws), ``delta_aic_smooth`` (this AIC minus the better smooth
+        law's: < 0 favours a finite D_c) and ``verdict``.
+    """
+    if laws is None:
+        laws = fit(ds, confidence)
+    pts = data.points(ds)
+    finished = data.finished_mask(ds).values
+    diameter = laws.attrs["diameter"]
+    groups = data.group_points(pts, along="outlet_width")
+    point_of_task = ds["point"].values.astype(int)
+    exited = _grains_exited(ds)
+    cut = stats.chi2.ppf(confidence, 1) / 2
+    names = ("critical_width", "critical_width_low", "critical_width_high", "exponent",
+             "log_amplitude", "loglik", "aic", "delta_aic", "delta_aic_smooth")
+    res = {k: np.full(len(groups), np.nan) for k in names}
+    verdicts = []
+    for c, members in enumerate(groups):
+        tasks = finished & np.isin(point_of_task, pts["point"].values[members])
+        counts = ds["n_jams"].values[tasks].astype(float)
+        exposure = exited[tasks].astype(float)
+        x = ds["outlet_width"].values[tasks] / diameter
+        keep = exposure > 0
+        counts, exposure, x = counts[keep], exposure[keep], x[keep]
+        if np.unique(x[counts > 0]).size < 2:
+            verdicts.append("jams at fewer than two outlet widths: no critical fit")
+            continue
+        widest = x[counts > 0].max()
+        profile = np.full(CRITICAL_GRID.size, -np.inf)
+        params = np.full((CRITICAL_GRID.size, 2), np.nan)
+        for g, gap in enumerate(CRITICAL_GRID):
+            x_c = widest + gap
+            below = x < x_c
+            f = poisson_fit(counts[below], exposure[below],
+                            np.column_stack([np.ones(below.sum()), np.log(x_c - x[below])]),
+                            scale_overdispersion=False)
+            if f.converged and f.params[1] > 0:
+                profile[g], params[g] = f.loglik, f.params
+        if not np.isfinite(profile).any():
+            verdicts.append("the critical law did not converge")
+            continue
+        best = int(np.argmax(profile))
+        inside = np.flatnonzero(profile >= profile[best] - cut)
+        x_c = widest + CRITICAL_GRID[best]
+        res["critical_width"][c] = x_c * diameter
+        res["critical_width_low"][c] = (widest + CRITICAL_GRID[inside[0]]) * diameter
+        unbounded = inside[-1] == CRITICAL_GRID.size - 1
+        res["critical_width_high"][c] = (np.inf if unbounded
+                                         else (widest + CRITICAL_GRID[inside[-1]]) * diameter)
+        res["log_amplitude"][c], res["exponent"][c] = params[best]
+        res["loglik"][c] = profile[best]
+        res["aic"][c] = -2 * profile[best] + 2 * 3
+        smooth = laws["aic"].values[c]
+        if np.isfinite(smooth).any():
+            res["delta_aic_smooth"][c] = res["aic"][c] - np.nanmin(smooth)
+            res["delta_aic"][c] = res["aic"][c] - min(np.nanmin(smooth), res["aic"][c])
+        verdicts.append(_critical_verdict(res, c, unbounded, best == CRITICAL_GRID.size - 1,
+                                          confidence))
+    out = xr.Dataset(coords={"curve": np.arange(len(groups)),
+                             **data.curve_coordinates(pts, groups)})
+    units = {"critical_width": "m", "critical_width_low": "m", "critical_width_high": "m"}
+    for name, values in res.items():
+        out[name] = ("curve", values, {"units": units.get(name, "1")})
+    out["verdict"] = ("curve", np.array(verdicts, dtype=object))
+    out.attrs.update(diameter=diameter, confidence=confidence)
+    return out
+
+
+def predict_critical(params: xr.Dataset, curve: int, outlet_width) -> np.ndarray:
+    """Jam probability per grain of the fitted critical law at outlet widths D (m)."""
+    d = params.attrs["diameter"]
+    x = np.asarray(outlet_width, dtype=float) / d
+    fitted = params.isel(curve=curve)
+    gap = np.maximum(float(fitted["critical_width"]) / d - x, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.exp(float(fitted["log_amplitude"])) * gap ** float(fitted["exponent"])
+
+
+def _critical_verdict(res, c, unbounded, at_end, confidence):
+    level = f"{100 * confidence:g} %"
+    low = 100 * res["critical_width_low"][c]
+    gap = res["delta_aic_smooth"][c]
+    if at_end or unbounded:
+        text = (f"no finite critical width is needed: the data allow D_c → ∞ (the exponential "
+                f"limit); D_c > {low:.2f} cm ({level})")
+    else:
+        text = (f"D_c = {100 * res['critical_width'][c]:.2f} cm ({low:.2f}–"
+                f"{100 * res['critical_width_high'][c]:.2f} cm, {level})")
+    if np.isfinite(gap):
+        text += (f"; ΔAIC = {gap:+.1f} against the better smooth law"
+                 + (" (favours the divergence)" if gap < -2 else
+                    " (disfavours it)" if gap > 2 else " (not distinguished)"))
+    return text
 
 
 def predict(params: xr.Dataset, curve: int, law: str, outlet_width) -> np.ndarray:

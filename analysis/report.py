@@ -240,7 +240,16 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         page.table(report_dir, "jam_probability_fits", _jamprob_frame(prob_fit),
                    "Poisson GLM fits, x = D/d: exponential p = exp(α − a x), gaussian "
                    "p = exp(α − b x²); D* where one jam per hopper-full is expected")
-        page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit),
+        critical = jamprob.critical_fit(ds, confidence, prob_fit)
+        fits["jam_probability"]["critical"] = _records(critical, dim="curve")
+        page.table(report_dir, "jam_probability_critical", _curve_frame(critical, [
+            "critical_width", "critical_width_low", "critical_width_high", "exponent",
+            "log_amplitude", "delta_aic_smooth", "verdict"]),
+            "A critical outlet width? p = A (D_c − D)^γ (the mean grains between jams diverge at "
+            "D_c), D_c profiled (m; interval from the profile likelihood), ΔAIC against the "
+            "better smooth law (< 0 favours a finite D_c)")
+        page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit,
+                                                                           critical),
                     "Jams per grain discharged; triangles are upper bounds at points without jams.")
 
     # --- flux -----------------------------------------------------------------------------

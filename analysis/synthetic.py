@@ -67,6 +67,7 @@ def make_campaign(
     jam_law: str = "exponential",
     jam_intercept: float = 2.7,
     jam_coefficient: float = 1.8,
+    jam_critical: float = 8.0,
     hazard_slope: float = 0.0,
     beverloo_C: float = 0.6,
     beverloo_k=default_k,
@@ -97,10 +98,14 @@ def make_campaign(
         Parameters that change together, as with one ``[[grid]]`` table per wall model:
         ``{"wall_friction": [0.8, 0.2], "wall_particle_spacing": [1.0, 0.5]}`` is one axis of
         two points (the i-th values go together); they do not change the truth.
-    jam_law : {"exponential", "gaussian"}
-        p(D) = exp(α − a D/d̄) or exp(α − b (D/d̄)²), per discharged grain.
+    jam_law : {"exponential", "gaussian", "critical"}
+        p(D) = exp(α − a D/d̄) or exp(α − b (D/d̄)²), per discharged grain; "critical":
+        p = exp(α) (x_c − D/d̄)^γ below x_c = ``jam_critical``, 0 above (a divergence of the
+        mean number of grains between jams at D_c = x_c d̄).
     jam_intercept, jam_coefficient : float
-        α and a (or b).
+        α and a (or b, or γ).
+    jam_critical : float
+        x_c of the "critical" law, in mean diameters.
     hazard_slope : float
         s in λ(N) = λ (1 + s (N/N₀ − ½)); 0 gives a constant jam rate. |s| < 2.
     beverloo_C : float
@@ -127,8 +132,9 @@ def make_campaign(
     xarray.Dataset
         A campaign dataset; ``truth(ds)`` gives the parameters it was drawn from.
     """
-    if jam_law not in ("exponential", "gaussian"):
-        raise ValueError(f"jam_law must be 'exponential' or 'gaussian', got {jam_law!r}")
+    if jam_law not in ("exponential", "gaussian", "critical"):
+        raise ValueError(f"jam_law must be 'exponential', 'gaussian' or 'critical', got "
+                         f"{jam_law!r}")
     if abs(hazard_slope) >= 2:
         raise ValueError(f"hazard_slope must be in (-2, 2), got {hazard_slope!r}")
     # Here, not at the top: importing analysis loads no kernel.
@@ -172,6 +178,8 @@ def make_campaign(
 
     def jam_probability(D):
         x = D / d_nominal
+        if jam_law == "critical":
+            return math.exp(jam_intercept) * max(jam_critical - x, 0.0) ** jam_coefficient
         power = 1 if jam_law == "exponential" else 2
         return math.exp(jam_intercept - jam_coefficient * x**power)
 
@@ -279,6 +287,7 @@ def make_campaign(
                    n_grains, fields, field_cells, _provenance(scene, axes, seed))
     ds.attrs["synthetic_truth"] = json.dumps({
         "jam_law": jam_law, "jam_intercept": jam_intercept, "jam_coefficient": jam_coefficient,
+        "jam_critical": jam_critical,
         "jam_diameter": d_nominal, "hazard_slope": hazard_slope, "beverloo_C": beverloo_C,
         "flux_noise": flux_noise, "points": truth_points,
     })

@@ -177,3 +177,42 @@ def test_shake_effect_holds_its_size_under_a_constant_rate():
         rejects += float(jamrate.shake_effect(ds)["pvalue"][0]) < 0.05
     low, high = _band(0.05, n_draws)
     assert rejects / n_draws <= high
+
+
+CRITICAL_WIDTHS = tuple(np.linspace(0.028, 0.050, 9))
+
+
+def test_critical_fit_finds_a_finite_critical_width_where_there_is_one():
+    covered, favoured, n_draws = 0, 0, 20
+    for seed in range(n_draws):
+        ds = synthetic.make_campaign(outlet_widths=CRITICAL_WIDTHS, wall_angles=(45.0,),
+                                     n_realizations=30, n_grains=8750, jam_law="critical",
+                                     jam_intercept=-10.8, jam_coefficient=3.0,
+                                     jam_critical=8.0, seed=seed)
+        cf = jamprob.critical_fit(ds)
+        true = 8.0 * cf.attrs["diameter"]  # x_c in (measured) mean diameters
+        low, high = float(cf["critical_width_low"][0]), float(cf["critical_width_high"][0])
+        covered += low <= true <= high
+        favoured += float(cf["delta_aic_smooth"][0]) < -2
+    assert covered >= 16 and favoured >= 16
+
+
+def test_critical_fit_wants_no_finite_width_under_an_exponential_law():
+    unbounded = 0
+    for seed in range(20):
+        ds = synthetic.make_campaign(outlet_widths=CRITICAL_WIDTHS, wall_angles=(45.0,),
+                                     n_realizations=30, n_grains=8750, seed=seed)
+        cf = jamprob.critical_fit(ds)
+        unbounded += bool(np.isinf(cf["critical_width_high"][0]))
+        assert str(cf["verdict"].values[0])
+        # Wherever the bound lies, it lies beyond every outlet that jammed.
+        assert float(cf["critical_width_low"][0]) > 0.028
+    assert unbounded >= 16
+
+
+def test_critical_fit_refuses_jams_at_a_single_width():
+    ds = synthetic.make_campaign(outlet_widths=(0.03, 0.08, 0.09), wall_angles=(60.0,),
+                                 n_realizations=4, seed=1)
+    cf = jamprob.critical_fit(ds)
+    assert np.isnan(cf["critical_width"][0])
+    assert "fewer than two" in str(cf["verdict"].values[0])
