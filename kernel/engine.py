@@ -289,7 +289,7 @@ def _next_uniform(ist):
     return ist[L.S_RNG] / 2147483647.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _landing_height(x_c, r, i, rows, radius, alive, n, wall_base, r_w, disp_x, disp_y):
     """Where a grain of radius r dropped at hopper-frame x_c would first touch a grain (other
     than i) or a wall particle: (hopper-frame height of its centre then (m), the row of the
@@ -325,10 +325,11 @@ is not on the surface, and is drawn again. Without this, grains put back onto gr
 falling onto the fill stacked into a column that rose out of a narrow hopper."""
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, prm, fs, ist):
     """Put the live grains among rows first..last that fell through the exit line back on the
-    fill: at rest, at a random x across the hopper, just above the highest grain or wall
+    fill (a call, not inlined: it runs only when grains leave a recirculating hopper, and the
+    run loop compiles faster without its loops): at rest, at a random x across the hopper, just above the highest grain or wall
     particle under it, provided that is no grain put back moments ago (a free place on the
     surface), recording their exit time t (s). The lists are rebuilt before the next force
     pass (the grains moved across the hopper)."""
