@@ -89,13 +89,25 @@ for line in sys.stdin:
         out = {"grains": int(r.state["ist"][L.S_N_ALIVE])}
     elif cmd["cmd"] == "load":
         base, _ = S.load(cmd["path"])
+        # A state saved by a revision with fewer scalar slots: the slots added since are
+        # zero (their features off), as a checkpoint's conversion would leave them.
+        sizes = {}
+        for key, size in (("prm", "N_PRM"), ("iprm", "N_IPRM"), ("fs", "N_FS"), ("ist", "N_IST")):
+            wanted = getattr(L, size, base[key].shape[0])
+            if base[key].shape[0] < wanted:
+                base[key] = np.concatenate([base[key], np.zeros(wanted - base[key].shape[0],
+                                                                base[key].dtype)])
+            sizes[key] = int(base[key].shape[0])
         run(variant(base, {}), 20)  # compile or load from the cache, untimed
-        out = {"kernel": kernel.__file__}
+        out = {"kernel": kernel.__file__, "sizes": sizes}
     elif cmd["cmd"] == "hash":
         st = variant(base, cmd["change"])
         for _ in range(3):
             run(st, 500)
-        out = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()[:16]
+        # The scalar vectors up to the slots both revisions have (a new slot is a new count).
+        prefix = cmd.get("prefix", {})
+        out = {k: hashlib.sha256(np.ascontiguousarray(v[:prefix.get(k, len(v))] if v.ndim
+                                                       else v).tobytes()).hexdigest()[:16]
                for k, v in sorted(st.items())}
     elif cmd["cmd"] == "time":
         st = variant(base, {})
@@ -206,11 +218,16 @@ def main(argv=None) -> int:
         if not state.exists():
             made = a(cmd="make", path=str(state), seed=args.seed, warmup=0.5)
             print(f"state made by {args.sha_a[:12]}: {made['grains']} grains in the system")
+        sizes = {}
         for name, w in (("A", a), ("B", b)):
-            print(f"{name} kernel: {w(cmd='load', path=str(state))['kernel']}")
+            loaded = w(cmd='load', path=str(state))
+            sizes[name] = loaded.get("sizes", {})
+            print(f"{name} kernel: {loaded['kernel']}")
+        prefix = {k: min(sizes["A"].get(k, n), n) for k, n in sizes["B"].items()}
         out["bits"] = {}
         for name, change in VARIANTS.items():
-            ha, hb = a(cmd="hash", change=change), b(cmd="hash", change=change)
+            ha = a(cmd="hash", change=change, prefix=prefix)
+            hb = b(cmd="hash", change=change, prefix=prefix)
             differ = sorted(k for k in ha if ha[k] != hb.get(k))
             out["bits"][name] = differ
             verdict = "DIFFERS: " + ", ".join(differ) if differ else "bit-identical"

@@ -42,7 +42,17 @@ class State(dict):
     """Arrays of one realization (see :func:`new_state` for their shapes and units)."""
 
     def tuples(self):
-        """The argument groups the compiled kernels take."""
+        """The argument groups the compiled kernels take.
+
+        The kernels index the scalar vectors without bounds checks, so vectors of another
+        version's length (a state saved before a slot was added, loaded without
+        :meth:`kernel.Realization.load_checkpoint`'s conversion) are refused here rather than
+        read or written past their end."""
+        for key, size in (("prm", L.N_PRM), ("iprm", L.N_IPRM), ("fs", L.N_FS),
+                          ("ist", L.N_IST)):
+            if self[key].shape != (size,):
+                raise ValueError(f"state vector {key!r} has {self[key].shape[0]} slots, this "
+                                 f"version's kernels take {size}: a state of another version")
         return (tuple(self[k] for k in GRAIN_KEYS), tuple(self[k] for k in PAIR_KEYS),
                 tuple(self[k] for k in WALL_KEYS), tuple(self[k] for k in SCRATCH_KEYS),
                 tuple(self[k] for k in LOG_KEYS), tuple(self[k] for k in FIELD_KEYS),
