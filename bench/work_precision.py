@@ -206,7 +206,7 @@ def energy_drift_error(scene: Scene, duration: float = 0.2, samples: int = 40) -
     from kernel.system import System
 
     scene = scene.replace(restitution=1.0, wall_restitution=1.0, friction=0.0,
-                          wall_friction=0.0)
+                          wall_friction=0.0, rim_friction=0.0)
     pos, vel, diam, walls = packing_start(scene)
     system = System(scene, pos, vel, diam, wall_position=walls, gravity=GRAVITY)
     e0 = total_energy(system)

@@ -160,8 +160,11 @@ class Scene:
     distance of a rim particle's centre (the rim particle itself included) form the rim and
     touch grains with :attr:`rim_friction` instead of μ_w. 0: no rim, every wall particle has
     μ_w."""
-    rim_friction: float = 0.0
-    """Friction coefficient between a grain and a rim particle (≥ 0); see :attr:`rim_length`."""
+    rim_friction: float = 0.1
+    """Friction coefficient between a grain and a rim particle (≥ 0); see :attr:`rim_length`.
+    The default 0.1 is a calibration on the paper's Tables 3 and 4 together: the clogging of
+    Table 3 at the smallest outlets, at the price of a 2.7 cm hopper that empties ~15 % slower
+    than Table 4 (docs/model.md, docs/validation.md, "Flux and clogging together")."""
     rim_particle_spacing: float = 0.5
     """Centre-to-centre distance of the rim's particles along the inclined wall, in wall-particle
     diameters (a smaller one makes the outlet's edge smoother than the wall)."""

@@ -492,6 +492,12 @@ def setup_campaign(tmp_path: Path, realizations: int = 6, max_time: float = 3.0,
     return submit, tmp_path / "scratch" / "out"
 
 
+MAX_CHAIN = 24
+"""Submissions a chain may take to finish the long realization: each job gets a few seconds of
+work between start-up and the warning, fewer on a loaded machine (8 ran out once, with two other
+jobs on the two cores); how many it takes is the machine's speed, not the chain's logic."""
+
+
 def read_log(run: dict) -> str:
     return Path(run["log"]).read_text()
 
@@ -512,8 +518,8 @@ def test_slurm_warning_reaches_every_rank_and_the_chain_requeues_until_complete(
                             "--signal=USR1@6", "--account=ab123", "jobs/slurm.sh", "grid.toml",
                             "--fresh", "--no-report"], submit,
                            HOPPERFLOW_OUTPUT=str(output), HOPPERFLOW_WARN_SECONDS="1",
-                           HOPPERFLOW_MAX_SUBMITS="8")
-    runs = scheduler.run_all(job)
+                           HOPPERFLOW_MAX_SUBMITS=str(MAX_CHAIN))
+    runs = scheduler.run_all(job, limit=MAX_CHAIN)
     first, log = runs[0], read_log(runs[-1])
     assert first["seconds"] < 14, "the first job ran into its walltime"
     usr1 = [pid for j, pid, name in scheduler.signalled if name == "SIGUSR1"]
@@ -525,7 +531,7 @@ def test_slurm_warning_reaches_every_rank_and_the_chain_requeues_until_complete(
         [["requeue", job]] * (len(runs) - 1)
     assert "--fresh applied to the first job of the chain; not repeated" in log
     assert "stop: complete" in log, log
-    assert runs[-1]["code"] == 0 and 2 <= len(runs) <= 8
+    assert runs[-1]["code"] == 0 and 2 <= len(runs) <= MAX_CHAIN
     # Every job ran with the size of the first: requeue keeps the job's own options.
     sruns = [c["argv"] for c in scheduler.calls("srun") if "campaign" in c["argv"]
              and "warm" not in c["argv"]]
