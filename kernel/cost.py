@@ -12,11 +12,11 @@ grain-steps/s, used for cost estimates: the quiet-machine median of ``campaign b
 at the vectorized-corrector kernel (2.97 × 10⁷; 2.92, 2.97 and 3.08 in three runs,
 BENCHMARKS.md), rounded down; a loaded machine runs slower."""
 
-BEVERLOO_C = 1.12
-BEVERLOO_K = 0.96
+BEVERLOO_C = 1.14
+BEVERLOO_K = 1.20
 """Discharge rate N/T = C (φ/a_d) √g (D − k d)^{3/2} (a_d the mean grain's area, φ = 0.82):
-fitted to the default scene's full discharges at θ = 45° (Table 4, docs/validation.md: 35.75 s at
-D = 2.7 cm, 13.95 s at 4.5 cm; the 60° hopper empties about 16 % faster). Rough by design: it
+fitted to the default scene's full discharges at θ = 45° (Table 4, docs/validation.md: 39.78 s
+at D = 2.7 cm, the mean of 17, and 14.65 s at 4.5 cm, with issue 22's rim). Rough by design: it
 ranks tasks and plans core-hours, jams and the wall angle aside."""
 
 JAM_PROBABILITY_2P7CM = 7.9e-4
