@@ -168,12 +168,13 @@ class Scene:
     rim_particle_spacing: float = 0.5
     """Centre-to-centre distance of the rim's particles along the inclined wall, in wall-particle
     diameters (a smaller one makes the outlet's edge smoother than the wall)."""
-    rim_angle: float = 47.5
+    rim_angle: float = 52.5
     """Inclination of the rim to the horizontal, degrees, in (0, 90]. A wall steeper than this
     bends to it over the rim's length (the outlet's edge is chamfered at ``rim_angle``; the
     wall above the bend keeps θ); a wall no steeper runs straight to the outlet. The default
-    is a calibration on the paper's Table 2 (θ = 60°) that leaves every θ ≤ 47.5° scene, Table
-    4's included, as it was (docs/model.md). 90: the rim follows the wall at every θ."""
+    is a calibration on the paper's Table 2 (θ = 60°) that leaves every θ ≤ 52.5° scene, Table
+    4's included, as it was (docs/model.md; 47.5° with the frictionless rim of issue 9). 90:
+    the rim follows the wall at every θ."""
     friction_model: str = "static"
     """"static": Cundall–Strack spring, k_t = tangential_stiffness_ratio · k_n;
     "kinetic": viscous friction only, k_t = 0 (no tangential history)."""
