@@ -55,22 +55,14 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     settle = max(SETTLE_PER_FALL * fall + SETTLE_OFFSET, fall + 0.1)
     opening = max(scene.outlet_width - BEVERLOO_K * d, 0.2 * d)
     grains_per_second = BEVERLOO_C * (0.82 / (math.pi * d**2 / 4)) * math.sqrt(GRAVITY) * opening**1.5
-    if scene.recirculate:
-        # The fill stays full; the run lasts until its first target.
-        grains = math.inf
-        if scene.target_grains:
-            grains = scene.target_grains
-        if scene.target_jams:
-            grains = min(grains, scene.target_jams / jam_probability(scene.outlet_width))
-        discharge = min(grains / grains_per_second, scene.max_time)
-        mean_grains = scene.n_grains
-    else:
-        grains = scene.target_grains or scene.n_grains
-        if scene.target_jams:
-            grains = min(grains, scene.target_jams / jam_probability(scene.outlet_width))
-        discharge = min(grains / grains_per_second, scene.max_time)
-        # Averaged over the discharge, at N/2 when it runs to the end.
-        mean_grains = scene.n_grains - 0.5 * min(grains, scene.n_grains)
+    # A run lasts until its first target: a discharge's grains are at most its fill.
+    grains = scene.target_grains or (math.inf if scene.recirculate else scene.n_grains)
+    if scene.target_jams:
+        grains = min(grains, scene.target_jams / jam_probability(scene.outlet_width))
+    discharge = min(grains / grains_per_second, scene.max_time)
+    # Recirculating, the fill stays full; a discharge's averages N/2 when it runs to the end.
+    mean_grains = (scene.n_grains if scene.recirculate
+                   else scene.n_grains - 0.5 * min(grains, scene.n_grains))
     grain_steps = (settle * scene.n_grains + discharge * mean_grains) / scene.time_step
     return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
             "core_seconds": grain_steps / grain_steps_per_second}

@@ -217,12 +217,6 @@ def new_state(scene: Scene, seed: int) -> State:
 def open_outlet(st: State, scene: Scene, seed: int = 0) -> None:
     """Remove the lid, switch to the scene's own restitution and start the clock at t = 0;
     ``seed`` seeds where a recirculating run puts its grains back."""
-    # A packing cached by an earlier version has shorter scalar-state vectors: the slots it
-    # lacks are counters that start at zero here anyway.
-    for key, size in (("fs", L.N_FS), ("ist", L.N_IST)):
-        if st[key].shape[0] < size:
-            st[key] = np.concatenate([st[key], np.zeros(size - st[key].shape[0],
-                                                        st[key].dtype)])
     keep = ~st["is_lid"]
     new_index = np.cumsum(keep) - 1
     new_index[~keep] = -1
