@@ -39,11 +39,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import (convergence, data, fields, figures, flux, jamprob, jamrate, survival, tables)
+from campaign.store import Store
+
+from . import (arches, convergence, data, fields, figures, flux, jamprob, jamrate, survival,
+               tables)
 from .page import Page, json_value
 from .report_options import add_report_options, report_options
-from .report_text import (CONVERGENCE_METHOD, FLUX_METHOD, JAMPROB_METHOD, RATE_METHOD,
-                          SURVIVAL_METHOD, allocation_text, convergence_text, flux_text,
+from .report_text import (ARCH_METHOD, CONVERGENCE_METHOD, FLUX_METHOD, JAMPROB_METHOD,
+                          RATE_METHOD, SURVIVAL_METHOD, allocation_text, convergence_text, flux_text,
                           jamprob_text, rate_text, shake_effect_text, status_text, survival_text,
                           target_text)
 
@@ -98,7 +101,8 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float | None =
     try:
         build_report(ds, staging, confidence=confidence, target=target,
                      n_resamples=n_resamples, seed=seed, max_field_maps=max_field_maps,
-                     snapshots=snapshots, packing_cache=packing_cache)
+                     snapshots=snapshots, packing_cache=packing_cache,
+                     tasks_dir=Store(output_dir).tasks_dir)
         if final.exists():
             old = final.with_name(f".report-old-{os.getpid()}")
             final.rename(old)
@@ -114,8 +118,10 @@ def write_report(output_dir, *, confidence: float = 0.95, target: float | None =
 
 def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
                  target: float | None = None, n_resamples: int = 499, seed: int = 0,
-                 max_field_maps: int = 4, snapshots: bool = True, packing_cache=None) -> Path:
-    """Write the report of an in-memory campaign dataset into ``report_dir``."""
+                 max_field_maps: int = 4, snapshots: bool = True, packing_cache=None,
+                 tasks_dir=None) -> Path:
+    """Write the report of an in-memory campaign dataset into ``report_dir``; ``tasks_dir``
+    (the campaign's task files) is where the arch gallery reads the jams' snapshots."""
     if target is None:
         target = float(ds.attrs.get("target_relative_error", DEFAULT_TARGET))
     report_dir = Path(report_dir)
@@ -251,6 +257,11 @@ def build_report(ds: xr.Dataset, report_dir, *, confidence: float = 0.95,
         page.figure(report_dir, "jam_probability", figures.jam_probability(prob_points, prob_fit,
                                                                            critical),
                     "Jams per grain discharged; triangles are upper bounds at points without jams.")
+
+    # --- arches ---------------------------------------------------------------------------
+    if arches.has_arches(ds):
+        with page.guard(report_dir, "arches"):
+            _arches(ds, page, report_dir, tasks_dir, fits)
 
     # --- flux -----------------------------------------------------------------------------
     with page.guard(report_dir, "mass flux"):
@@ -421,6 +432,40 @@ def _material_columns(results):
 
 #: Pictures of packings drawn at most (one per wall angle or per value of the first axis).
 MAX_SNAPSHOTS = 4
+
+
+def _arches(ds, page, report_dir, tasks_dir, fits) -> None:
+    """The arches section: statistics per point, their distributions against D, a gallery."""
+    from kernel.scene import GRAVITY, Scene
+
+    table = arches.arch_table(ds)
+    fits["arches"] = _records(table)
+    page.section("Arches at the jams", ARCH_METHOD)
+    frame = tables.flat(table, ["n_jams", "n_arches", "arch_size", "arch_size_se"])
+    for name in ("arch_span_x", "arch_span_x_se", "arch_span_y", "arch_span_y_se"):
+        frame[f"{name.replace('arch_', '')} (cm)"] = table[name].values * 100.0
+    frame["feet on rim"] = table["arch_rim_feet"].values
+    page.table(report_dir, "arches", frame, "Arches per grid point: jams, arches found, mean "
+               "grains in the arch and mean spans of its arch vector (cm), ± s.e.; feet on rim: "
+               "mean number of the two feet resting on rim particles")
+    page.figure(report_dir, "arch_statistics", arches.distributions(ds),
+                "Arch sizes and spans against the outlet width, all points of one D pooled.")
+    if tasks_dir is None:
+        return
+    rows = arches.gallery_items(ds, tasks_dir)
+    if not rows:
+        return
+    pts = data.points(ds)
+    known = set(Scene.parameter_names())
+    scene = Scene.from_dict({k: v for k, v in data.scene_of_point(ds, pts, rows[0][0]).items()
+                             if k in known})
+    weight = scene.grain_mass(scene.large_diameter) * GRAVITY
+    page.figure(report_dir, "arch_gallery",
+                arches.gallery(ds, rows, scene.wall_particle_diameter, weight),
+                "The first jams of each point (smallest outlets first), as stored at their "
+                "detection: the arch orange (its feet darker), wall particles dark grey, rim "
+                "particles dark red, contacts as lines of width growing with the normal force. "
+                "`campaign show OUTPUT --jam K` draws any jam of the dataset alone.")
 
 
 def _snapshots(ds, pts, page, report_dir, packing_cache) -> None:

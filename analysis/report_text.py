@@ -22,6 +22,15 @@ RATE_METHOD = (
     "second of flow before each realization's first jam against after its shakes, the exact "
     "conditional rate-ratio test.")
 
+ARCH_METHOD = (
+    "At each jam's detection the run keeps the grains within D/2 + 3 d_l of the outlet's centre "
+    "with their contacts and normal forces (the task file's snapshot). The arch is the lowest "
+    "chain of grains in contact, pressing, from the left wall to the right across the opening "
+    "(the lower boundary of the contact network, dead ends dropped); its size is its number of "
+    "grains; its arch vector runs from its first grain's centre to its last's (To & Lai, Phys. "
+    "Rev. E 66, 011308 (2002)); a foot is on the rim when the wall particle it rests on is one "
+    "of the outlet's rim particles. Means over the arches found, ± standard error.")
+
 JAMPROB_METHOD = (
     "Jams per grain discharged, exact intervals; zero-jam points give upper bounds. Poisson GLM "
     "with the grains discharged as exposure, one observation per realization, x = D/d: "

@@ -360,6 +360,10 @@ def _assemble(per_task, coords, axes, jam_rows, shake_rows, trajectories, scene,
     # Discharges: the grains gone are the ones discharged.
     owner_grains = np.asarray(per_task["n_grains"], dtype=float)[jam["jam_task"]]
     jam["jam_grains_discharged"] = (owner_grains - jams[:, 5]).astype(np.int64)
+    # No grain is simulated, so no arch: the statistics are missing, as for a task file that
+    # stored no snapshot.
+    for name in ("arch_size", "arch_span_x", "arch_span_y", "arch_rim_feet"):
+        jam[name] = np.full(len(jams), np.nan)
     shakes = np.array(shake_rows, dtype=float).reshape(-1, 2)
     shake = {"shake_task": shakes[:, 0].astype(np.int64), "shake_start": shakes[:, 1]}
     # Counted between shakes as the gather counts them, task by task.

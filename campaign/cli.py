@@ -19,6 +19,7 @@
     campaign bench-ensemble [--realizations N] [--ranks 1 2] ...
     campaign warm                         compile (or load) the kernels into Numba's cache
     campaign show SOURCE [--point K --realization R | --task ID] [--time T] [-o OUT.png]
+    campaign show OUTPUT [--point K --realization R | --task ID] --jam J [-o OUT.png]
     campaign movie SOURCE [...] [--fps F] [--frame-interval S] [-o OUT.mp4|.gif]
     campaign export SOURCE [...] [--format xyz|lammps] [--frame-interval S] [-o OUT]
                                           pictures of one realization (view.cli)

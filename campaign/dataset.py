@@ -108,6 +108,9 @@ def build_dataset(store: Store, grid: Grid):
         for key in ("jam_time", "detection_time", "survival_time", "shakes",
                     "jam_grains_remaining"):
             jams[key].append(a[key])
+        for key in ARCH_STATISTICS:
+            # Records of task files (and gather caches) from before arches were stored.
+            jams[key].append(a.get(key, np.full(a["jam_time"].size, np.nan)))
         jams["jam_grains_discharged"].append(_jam_grains_discharged(
             a.get("jam_grains_discharged"), a["jam_grains_remaining"],
             points[tasks[k].point].scene_dict["n_grains"]))
@@ -183,8 +186,11 @@ def _outcome(record: TaskRecord):
 SHARD_TASKS = 500
 """Task records per gather-cache shard: a killed gather re-reads fewer task files than this."""
 
+ARCH_STATISTICS = ("arch_size", "arch_span_x", "arch_span_y", "arch_rim_feet")
+"""Per-jam arch statistics of a task file (kernel.arches); NaN where it has none."""
 _ARRAYS = ("jam_time", "detection_time", "survival_time", "shakes", "jam_grains_remaining",
-           "jam_grains_discharged", "shake_start", "sample_time", "grains_remaining")
+           "jam_grains_discharged", "shake_start", "sample_time", "grains_remaining",
+           *ARCH_STATISTICS)
 
 
 @dataclass
@@ -236,7 +242,12 @@ def read_task_record(store: Store, task, scene: dict[str, Any]) -> TaskRecord | 
         arrays[key] = np.atleast_1d(np.asarray(r[key]))
     arrays["jam_grains_discharged"] = _jam_grains_discharged(
         r.get("jam_grains_discharged"), arrays["jam_grains_remaining"], scene["n_grains"])
-    scalars["n_jams"] = arrays["jam_time"].size
+    n_jams = arrays["jam_time"].size
+    for key in ARCH_STATISTICS:
+        value = np.atleast_1d(np.asarray(r.get(key, np.full(n_jams, np.nan)), dtype=float))
+        # -1 in a task file: no snapshot (arch_size) or no arch (arch_rim_feet).
+        arrays[key] = np.where(value < 0, np.nan, value)
+    scalars["n_jams"] = n_jams
     scalars["final_flow_censored"] = int(_float(r.get("final_flow_time")) > 0)
     fields = None
     if isinstance(r.get("fields"), dict):

@@ -196,6 +196,14 @@ VARIABLES: dict[str, Variable] = {
     "jam_grains_discharged": Variable(("jam",), "i8", "1", "grains discharged since opening "
                                       "when the jam was detected (every exit of a recirculated "
                                       "grain counts)"),
+    "arch_size": Variable(("jam",), "i8", "1", "grains of the jam's arch, the lowest chain of "
+                          "grains in contact from wall to wall across the opening (0: the "
+                          "stored snapshot holds none)", missing=True),
+    "arch_span_x": Variable(("jam",), "f8", "m", "horizontal span of the arch vector, its first "
+                            "grain's centre to its last's"),
+    "arch_span_y": Variable(("jam",), "f8", "m", "vertical span (absolute) of the arch vector"),
+    "arch_rim_feet": Variable(("jam",), "i8", "1", "feet of the arch resting on rim particles "
+                              "(0, 1 or 2)", missing=True),
     # shake
     "shake_task": Variable(("shake",), "i8", "1", "index on task of the shake's task"),
     "shake_start": Variable(("shake",), "f8", "s", "start time of the shake"),

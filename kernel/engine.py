@@ -464,8 +464,13 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
                        samples.shape[0] - ist[L.S_N_SAMPLES])
             if free < 1:
                 return L.ERR_LOG_OVERFLOW
-        fuse = free >= 2 and ist[L.S_STEP] + 1 < step_stop
         t = (ist[L.S_STEP] + 1) * dt
+        # A step that may detect a jam is not fused: the run pauses after it (JAM_SEEN) with
+        # the grains corrected, where the arch is read (kernel.arches). Detection needs the
+        # monitor region empty for check_time before this step's count.
+        may_jam = (monitor and ist[L.S_PHASE] == L.FLOWING
+                   and t - fs[L.F_LAST_OCCUPIED] >= prm[L.P_CHECK_TIME])
+        fuse = free >= 2 and ist[L.S_STEP] + 1 < step_stop and not may_jam
         wall_motion(prm, iprm, fs, ist, t)
 
         n = ist[L.S_N]
@@ -544,6 +549,7 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
                 censor_final_flow(fs, monitor, t)
             fs[L.F_END_TIME] = t
             return L.EMPTY
+        jams_before = ist[L.S_N_JAMS]
         if monitor:
             # A grain put back on the fill is no grain that stayed: the post-shake check
             # counts the hopper's grains less those put back since opening.
@@ -561,4 +567,6 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
                 fs[L.F_FINAL_FLOW] = 0.0
             fs[L.F_END_TIME] = t
             return L.EXIT_TARGET
+        if ist[L.S_N_JAMS] > jams_before:
+            return L.JAM_SEEN
     return L.CHUNK_DONE

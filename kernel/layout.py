@@ -129,6 +129,7 @@ JAMMED = 5
 TIME_LIMIT = 6
 JAM_TARGET = 7      # the scene's target_jams reached (at the last one's detection)
 EXIT_TARGET = 8     # the scene's target_grains reached
+JAM_SEEN = 9        # a jam was detected this step (the run goes on: the caller reads the arch)
 ERR_NONFINITE = 10
 ERR_OVERLAP = 11
 ERR_ESCAPE = 12

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from . import arches
 from . import layout as L
 from . import state as S
 from .jitcache import load_kernels
@@ -129,6 +130,11 @@ class RunResult:
     time_step: float
     hertz_collision_time: float
     fields: dict | None
+    arch_snapshots: dict
+    arch_size: np.ndarray
+    arch_span_x: np.ndarray
+    arch_span_y: np.ndarray
+    arch_rim_feet: np.ndarray
 
     @property
     def n_jams(self) -> int:
@@ -357,7 +363,24 @@ class Realization:
                 cause = L.ERRORS[status]
                 raise KernelError(cause, f"{self._name()}: unstable ({cause}) at t = "
                                   f"{self.time:.4g} s ({self.phase}); fix: {_FIXES[cause]}")
+            self._store_jam()
+            if status == L.JAM_SEEN:
+                continue
             return status
+
+    def _store_jam(self) -> None:
+        """Keep the outlet of a jam detected by the last kernel call (which paused right after
+        its detection, kernel.arches)."""
+        st = self.state
+        n_jams = int(st["ist"][L.S_N_JAMS])
+        if "arch_jams" not in st:
+            # A run that began before snapshots were stored (an older checkpoint) keeps none
+            # of the jams it had logged by then.
+            st.update(arches.empty_snapshots())
+            st["arch_jams"] = np.array([n_jams], np.int64)
+        if st["arch_jams"][0] < n_jams:
+            arches.append_snapshot(st, arches.outlet_snapshot(st, self.scene, n_jams - 1))
+            st["arch_jams"][0] = n_jams
 
     def _finish(self, status: str) -> None:
         self.status = status
@@ -378,6 +401,8 @@ class Realization:
         n_jams = int(ist[L.S_N_JAMS])
         jam_f = st["jam_f"][:n_jams]
         jam_i = st["jam_i"][:n_jams]
+        snapshots = {k: st[k].copy() if k in st else v
+                     for k, v in arches.empty_snapshots().items()}
         shake_start = st["shake_log"][: ist[L.S_N_SHAKES]].copy()
         n_samples = int(ist[L.S_N_SAMPLES])
         sample_time = np.arange(n_samples) * scene.sample_interval
@@ -440,6 +465,7 @@ class Realization:
             settle_residual_speed=self.settle_residual_speed, time_step=scene.time_step,
             hertz_collision_time=scene.hertz_collision_time,
             fields=field_maps(st) if scene.fields else None,
+            arch_snapshots=snapshots, **arches.arch_statistics(snapshots, n_jams),
         )
 
     # --- checkpoints ----------------------------------------------------------------------------

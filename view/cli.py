@@ -4,6 +4,7 @@
 
     campaign show SOURCE [--point K --realization R | --task ID] [--time T]
                   [--color force|speed|contacts] [--range LOW HIGH] [-o OUT.png|.pdf]
+    campaign show OUTPUT [--point K --realization R | --task ID] --jam J [-o OUT.png|.pdf]
     campaign movie SOURCE [selection] [--fps F] [--frame-interval S] [--until T]
                   [--color ...] [--range LOW HIGH] [-o OUT.mp4|.gif]
     campaign export SOURCE [selection] [--format xyz|lammps] [--frame-interval S]
@@ -13,7 +14,9 @@ SOURCE is a grid file or the output directory of a campaign (its ``grid.toml``).
 is chosen by grid point and realization index (as ``campaign plan --tasks`` lists them) or by
 task id (the name of its file in ``OUTPUT/tasks/``; a unique prefix will do); it is re-run from
 its cached settled packing, so the campaign need not have run it. Exit status: 0 written, 1 the
-realization failed (unstable), 2 bad arguments (the message names the option).
+realization failed (unstable), 2 bad arguments (the message names the option). ``--jam``
+draws a jam from the snapshot its task file stored (kernel.arches), without re-running: the
+J-th jam of the realization chosen, or jam J of the dataset (campaign.nc) when none is chosen.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import math
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 PROG = "campaign"
 
@@ -60,8 +65,17 @@ def _add_color(p) -> None:
 def _select(ns):
     """(scene, seed, description, file-name stem) of the chosen realization; raises
     ViewError naming the option."""
-    from campaign.grid import GridError, load_grid
+    grid, task, label, stem = _select_task(ns)
     from kernel import Scene
+
+    return Scene.from_dict(task.scene_dict), task.seed, label, stem
+
+
+def _select_task(ns, jam_index: bool = False):
+    """(grid, task, description, file-name stem) of the chosen realization. With
+    ``jam_index`` and neither --task nor --point/--realization, ``ns.jam`` is an index on the
+    campaign dataset's jam dimension and picks the task that holds it."""
+    from campaign.grid import GridError, load_grid
     from view.frames import ViewError
 
     source = ns.source
@@ -91,6 +105,9 @@ def _select(ns):
         with_file, with_checkpoint = store.existing()
         counts = handed_out(grid, rows, with_file | with_checkpoint)
     tasks = grid.tasks(counts)
+    if jam_index and ns.task is None and ns.point is None and ns.realization is None:
+        task_id, ns.jam = _jam_of_dataset(source, ns.jam)
+        ns.task = task_id
     if ns.task is not None:
         if ns.point is not None or ns.realization is not None:
             raise ViewError("task", "give either --task or --point/--realization, not both")
@@ -111,13 +128,34 @@ def _select(ns):
             raise ViewError("realization", f"{realization} is not a realization of point "
                             f"{point}: it has 0 to {n_real - 1}")
         task = next(t for t in tasks if t.point == point and t.realization == realization)
-    scene = Scene.from_dict(task.scene_dict)
     point = grid.points[task.point]
     where = f" ({point.label()})" if point.axes else ""
     label = (f"{grid.settings.name} point {task.point}{where}, realization "
              f"{task.realization}, task {task.task_id}, seed {task.seed}")
     stem = f"{grid.settings.name}-p{task.point}-r{task.realization}"
-    return scene, task.seed, label, stem
+    return grid, task, label, stem
+
+
+def _jam_of_dataset(source: Path, index: int) -> tuple[str, int]:
+    """(task id, the jam's index within its task) of jam ``index`` of the dataset."""
+    from view.frames import ViewError
+
+    path = source / "campaign.nc" if source.is_dir() else None
+    if path is None or not path.exists():
+        raise ViewError("jam", "alone, --jam K is an index on the jam dimension of the "
+                        "campaign's dataset: give an output directory with campaign.nc (run "
+                        "`campaign gather` first), or pick the realization with --task or "
+                        "--point/--realization")
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        owner = ds["jam_task"].values
+        task_ids = ds["task_id"].values
+    if not 0 <= index < owner.size:
+        raise ViewError("jam", f"{index} is not a jam of {path}: it has jams 0 to "
+                        f"{owner.size - 1}" if owner.size else f"{path} holds no jam")
+    k = int(owner[index])
+    return str(task_ids[k]), int(index - np.flatnonzero(owner == k)[0])
 
 
 def _add_until(p) -> None:
@@ -170,9 +208,15 @@ def show(args: list[str]) -> int:
                         "packing, from the packing cache; later times re-run the realization)")
     _add_color(p)
     p.add_argument("--dpi", type=float, default=150.0, help="resolution of a PNG (default 150)")
+    p.add_argument("--jam", type=int, default=None, metavar="K",
+                   help="draw jam K from the snapshot its task file stored (no re-run): the "
+                        "K-th jam (from 0) of the realization chosen, or, without --task and "
+                        "--point/--realization, jam K of the dataset's jam dimension")
     ns, code = _parse(p, args)
     if ns is None:
         return code
+    if ns.jam is not None:
+        return _show_jam(ns)
     from kernel import KernelError
     from view.draw import check_limits, check_picture_path, snapshot
     from view.frames import ViewError, check_time
@@ -190,6 +234,53 @@ def show(args: list[str]) -> int:
     except (ViewError, KernelError) as exc:
         return _fail("show", exc)
     print(f"{PROG}: snapshot written to {out}")
+    return 0
+
+
+def _show_jam(ns) -> int:
+    """``campaign show --jam K``: one jam's outlet and arch, from its task file."""
+    from campaign.store import Store
+    from kernel import Scene
+    from kernel.arches import find_arch, jam_snapshot
+    from view.draw import check_picture_path
+    from view.frames import ViewError
+    from view.jam import jam_picture
+
+    try:
+        if ns.time or ns.range is not None or ns.color != "force":
+            raise ViewError("jam", "draws the stored snapshot of a jam: --time, --color and "
+                            "--range do not apply to it")
+        if ns.jam < 0:
+            raise ViewError("jam", f"must be >= 0, got {ns.jam}")
+        if not ns.source.is_dir():
+            raise ViewError("source", "--jam reads the task files of a campaign: give its "
+                            "output directory")
+        grid, task, label, stem = _select_task(ns, jam_index=True)
+        tf = Store(ns.source).load_task(task.task_id)
+        if tf is None or tf.meta.get("identity") != task.identity() or tf.result is None:
+            raise ViewError("jam", f"task {task.task_id} has no finished task file in "
+                            f"{ns.source}/tasks: it has not run, or it failed")
+        n_jams = np.atleast_1d(tf.result["jam_time"]).size
+        snapshots = tf.result.get("arch_snapshots")
+        if not 0 <= ns.jam < n_jams:
+            raise ViewError("jam", f"{ns.jam} is not a jam of task {task.task_id}: it has "
+                            + (f"jams 0 to {n_jams - 1}" if n_jams else "none"))
+        if not isinstance(snapshots, dict) or not (snapshots["arch_grains"][:, 0]
+                                                     == ns.jam).any():
+            raise ViewError("jam", f"task {task.task_id} stored no snapshot of jam {ns.jam} "
+                            "(written by an earlier version, or resumed from one)")
+        scene = Scene.from_dict(task.scene_dict)
+        out = ns.output or Path(f"{stem}-jam{ns.jam}.png")
+        check_picture_path(out)
+        jam = jam_snapshot(snapshots, ns.jam)
+        t = float(np.atleast_1d(tf.result["detection_time"])[ns.jam])
+        jam_picture(jam, find_arch(jam), wall_diameter=scene.wall_particle_diameter,
+                    grain_mass=scene.grain_mass(scene.large_diameter),
+                    outlet_width=scene.outlet_width, path=out, dpi=ns.dpi,
+                    title=f"{label}\njam {ns.jam}, detected at t = {t:.2f} s")
+    except ViewError as exc:
+        return _fail("show", exc)
+    print(f"{PROG}: jam written to {out}")
     return 0
 
 
