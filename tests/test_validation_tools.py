@@ -184,3 +184,39 @@ def test_paper_comparison_reads_a_finished_campaign(tmp_path, capsys):
     assert "after shakes" in out
     with pytest.raises(SystemExit):
         main(["--campaign", str(tmp_path / "nowhere")])
+
+
+def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_path, capsys):
+    import json
+
+    from analysis import synthetic
+    from bench.recirculation import main
+
+    discharges = synthetic.make_campaign(outlet_widths=(0.027, 0.029), wall_angles=(45.0,),
+                                         n_realizations=4, n_grains=8750, seed=5)
+    recirc = synthetic.make_campaign(outlet_widths=(0.027, 0.031), wall_angles=(45.0,),
+                                     n_realizations=3, n_grains=8750, seed=6)
+    scene = json.loads(recirc.attrs["scene_defaults"])
+    recirc.attrs["scene_defaults"] = json.dumps({**scene, "recirculate": True})
+    (tmp_path / "d").mkdir()
+    (tmp_path / "r").mkdir()
+    discharges.to_netcdf(tmp_path / "d" / "campaign.nc")
+    recirc.to_netcdf(tmp_path / "r" / "campaign.nc")
+    assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [round(r["recirculating"]["outlet_width"], 4) for r in rows] == [0.027, 0.031]
+    first, second = rows
+    assert second["discharge"] is None  # no discharge at 3.1 cm
+    r, d = first["recirculating"], first["discharge"]
+    at = lambda ds: ds["outlet_width"].values == 0.027  # noqa: E731
+    assert r["n_jams"] == int(recirc["n_jams"].values[at(recirc)].sum())
+    assert d["n_jams"] == int(discharges["n_jams"].values[at(discharges)].sum())
+    expected = (r["n_jams"] / r["grains_discharged"]) / (d["n_jams"] / d["grains_discharged"])
+    assert first["jam_ratio"]["ratio"] == pytest.approx(expected)
+    assert first["jam_ratio"]["low"] < expected < first["jam_ratio"]["high"]
+    assert first["flux_ratio"]["ratio"] == pytest.approx(r["mass_flux"] / d["mass_flux"])
+    # A discharge campaign given as the recirculating one is refused.
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "d"), "--against", str(tmp_path / "d")])
+    assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d")]) == 0
+    assert "2.70" in capsys.readouterr().out

@@ -1,0 +1,162 @@
+"""Recirculating hoppers against discharges (issue 24, items 1, 2 and 5): jams per grain
+discharged, mass flux, and core-seconds per observed jam, point by point, from finished
+campaigns.
+
+    python -m bench.recirculation runs/recirculation-check runs/recirculation-fill \\
+        --against runs/fidelity [--json]
+
+Every point of the recirculating campaigns (``recirculate = true``) is compared with the
+discharge campaign's point at the same outlet width and wall angle:
+
+- jams per grain discharged, the exact conditional rate-ratio interval and test
+  (:func:`analysis.glm.rate_ratio`; exposures in grains discharged);
+- mass flux, the ratio of the means over realizations with a 95 % interval from their standard
+  errors (on the log scale);
+- whether its survival times are exponential (bootstrap goodness of fit) and stationary (the
+  jam rate's log-linear trend against elapsed flowing time), as the report tests them;
+- cost per observed jam: the core-seconds of its realizations (discharge and settling, wall
+  time of one rank each) over the jams they saw, and the discharge's over its.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _open(path: str):
+    from analysis import data
+
+    p = Path(path)
+    return data.open_campaign(p / "campaign.nc" if p.is_dir() else p)
+
+
+def _points(ds) -> list[dict]:
+    """Per grid point: scene, jams, grains, flux (mean, s.e.), cost, survival tests."""
+    from analysis import data, flux, jamrate, survival
+
+    pts = data.points(ds)
+    fl = flux.per_point(ds)
+    surv = survival.fit(ds, n_resamples=499, seed=1)
+    rate = jamrate.fit(ds, axis="time")
+    out = []
+    for i, point in enumerate(pts["point"].values):
+        tasks = data.tasks_of_point(ds, point)
+        if not tasks.size:
+            continue
+        scene = data.scene_of_point(ds, pts, i)
+        recirculating = bool(scene.get("recirculate", False))
+        jams = int(ds["n_jams"].values[tasks].sum())
+        grains = float(ds["grains_exited"].values[tasks].sum())
+        core_s = float(np.nansum(ds["wall_time"].values[tasks])
+                       + np.nansum(ds["settle_wall_time"].values[tasks]))
+        flowing = float(np.nansum(ds["end_time"].values[tasks])
+                        - np.nansum(ds["shaking_time"].values[tasks]))
+        out.append({
+            "point": int(point), "outlet_width": float(scene["outlet_width"]),
+            "wall_angle": float(scene["wall_angle"]), "n_grains": int(scene["n_grains"]),
+            "recirculating": recirculating, "realizations": int(tasks.size),
+            "n_jams": jams, "grains_discharged": grains,
+            "jams_per_grain": jams / grains if grains else math.nan,
+            "mass_flux": float(fl["mass_flux"].values[i]),
+            "mass_flux_se": float(fl["mass_flux_se"].values[i]),
+            "core_seconds": core_s, "simulated_seconds": flowing,
+            "core_seconds_per_jam": core_s / jams if jams else math.inf,
+            "core_seconds_per_grain": core_s / grains if grains else math.nan,
+            "exponential_p": float(surv["gof_pvalue"].values[i]),
+            "trend_per_s": float(rate["trend"].values[i]),
+            "trend_p": float(rate["pvalue_trend"].values[i]),
+        })
+    return out
+
+
+def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
+    from analysis.glm import rate_ratio
+
+    rows = []
+    for r in recirculating:
+        match = [d for d in discharges if math.isclose(d["outlet_width"], r["outlet_width"],
+                                                       abs_tol=1e-6)
+                 and math.isclose(d["wall_angle"], r["wall_angle"], abs_tol=1e-6)]
+        row = {"recirculating": r, "discharge": match[0] if match else None}
+        if match:
+            d = match[0]
+            ratio, low, high, p = rate_ratio(r["n_jams"], r["grains_discharged"], d["n_jams"],
+                                             d["grains_discharged"])
+            row["jam_ratio"] = {"ratio": ratio, "low": low, "high": high, "pvalue": p}
+            f = r["mass_flux"] / d["mass_flux"]
+            s = math.hypot(r["mass_flux_se"] / r["mass_flux"], d["mass_flux_se"] / d["mass_flux"])
+            row["flux_ratio"] = {"ratio": f, "low": f * math.exp(-1.96 * s),
+                                 "high": f * math.exp(1.96 * s)}
+            row["cost_per_jam_ratio"] = d["core_seconds_per_jam"] / r["core_seconds_per_jam"]
+            row["cost_per_grain_ratio"] = (d["core_seconds_per_grain"]
+                                           / r["core_seconds_per_grain"])
+        rows.append(row)
+    return rows
+
+
+def _print(rows: list[dict]) -> None:
+    head = (f"{'D cm':>5} {'fill':>5} {'real':>4} {'jams':>5} {'p/grain':>9} {'vs discharge (95 %)':>22}"
+            f" {'p':>6} {'flux g/s':>8} {'vs discharge':>18} {'exp p':>6} {'trend p':>7}"
+            f" {'core-s/jam':>10} {'cheaper':>7}")
+    print(head)
+    for row in rows:
+        r, d = row["recirculating"], row["discharge"]
+        line = (f"{100 * r['outlet_width']:5.2f} {r['n_grains']:5d} {r['realizations']:4d} "
+                f"{r['n_jams']:5d} {r['jams_per_grain']:9.2e} ")
+        if d is None:
+            print(line + "(no discharge at this D)")
+            continue
+        j, f = row["jam_ratio"], row["flux_ratio"]
+        line += (f"{j['ratio']:6.2f} ({j['low']:.2f}-{j['high']:.2f})".rjust(22)
+                 + f" {j['pvalue']:6.3f} {1000 * r['mass_flux']:8.2f} "
+                 + f"{f['ratio']:6.3f} ({f['low']:.3f}-{f['high']:.3f})".rjust(18)
+                 + f" {r['exponential_p']:6.2f} {r['trend_p']:7.3f}"
+                 + f" {r['core_seconds_per_jam']:10.0f} {row['cost_per_jam_ratio']:6.2f}x")
+        print(line)
+    seen = {}
+    for row in rows:
+        d = row["discharge"]
+        if d is not None:
+            seen[(d["outlet_width"], d["wall_angle"])] = d
+    for d in seen.values():
+        print(f"discharges at D = {100 * d['outlet_width']:.2f} cm: {d['realizations']} "
+              f"realizations of {d['n_grains']} grains, {d['n_jams']} jams, "
+              f"{d['jams_per_grain']:.2e} per grain, flux {1000 * d['mass_flux']:.2f} ± "
+              f"{1000 * d['mass_flux_se']:.2f} g/s, {d['core_seconds_per_jam']:.0f} core-s per "
+              f"jam")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.recirculation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("campaigns", nargs="+", help="recirculating campaigns (output directories "
+                   "or campaign.nc)")
+    p.add_argument("--against", required=True, help="the discharge campaign to compare with")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    args = p.parse_args(argv)
+    try:
+        discharges = _points(_open(args.against))
+        recirculating = [r for path in args.campaigns for r in _points(_open(path))]
+    except (OSError, ValueError, KeyError) as exc:
+        p.error(str(exc))
+    if any(d["recirculating"] for d in discharges):
+        p.error(f"--against: {args.against} recirculates; give a campaign of discharges")
+    if not all(r["recirculating"] for r in recirculating):
+        p.error("every CAMPAIGN must recirculate (recirculate = true)")
+    rows = compare(recirculating, discharges)
+    if args.json:
+        json.dump(rows, sys.stdout, indent=1, default=float)
+        print()
+    else:
+        _print(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
