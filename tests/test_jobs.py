@@ -37,6 +37,9 @@ pytestmark = pytest.mark.mpi
 
 ROOT = Path(__file__).resolve().parent.parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
+DEADLINE_GRACE = 120.0
+"""Seconds a job that stopped at its deadline gets past its walltime to exit (Scheduler
+._walltime)."""
 KILL_WAIT = 10.0
 """Seconds between SIGTERM and SIGKILL at the walltime: PBS's default kill_delay (Slurm's
 KillWait defaults to 30). A job that exits sooner ends sooner; 3 s let a loaded machine's
@@ -272,6 +275,8 @@ class Scheduler:
                      "OMPI_COMM_WORLD_SIZE", "SLURM_JOB_ID", "PBS_JOBID"):
             self.env.pop(name, None)
         self.signalled: list[tuple[str, int, str]] = []  # (job, pid, signal name)
+        self.warn_after: float | None = None
+        self.deadlines: list[str] = []  # jobs whose deadline came before their walltime
 
     # --- what the tests look at -----------------------------------------------------------
     def calls(self, command: str | None = None) -> list[dict]:
@@ -297,8 +302,16 @@ class Scheduler:
         return done.stdout.split()[-1]
 
     # --- running jobs -----------------------------------------------------------------------
-    def run_all(self, first: str, limit: int = 8) -> list[dict]:
-        """Run ``first`` and every job it requeues or submits, in order; one dict per run."""
+    def run_all(self, first: str, limit: int = 8, warn_after: float | None = None
+                ) -> list[dict]:
+        """Run ``first`` and every job it requeues or submits, in order; one dict per run.
+
+        ``warn_after`` (simulated seconds) drives a Slurm job's ``--signal`` warning by an
+        event instead of the clock: it is sent once the job has advanced its campaign's
+        realizations by that much simulated time between them (progress.json) or finished one
+        (a new task file), whatever the machine's load, so that every job of a chain does
+        work before it is told to stop. The walltime stays the clock's, as a backstop."""
+        self.warn_after = warn_after
         runs, queue = [], [first]
         while queue and len(runs) < limit:
             job = queue.pop(0)
@@ -370,8 +383,13 @@ class Scheduler:
                     else:  # every task of every step, not the batch shell
                         for pid_file in (self.state / "jobs" / job / "steps").glob("*/*.pid"):
                             self._kill(job, int(pid_file.read_text()), signum)
-                timers.append(threading.Timer(limit - float(before or 60), warn))
-            timers.append(threading.Timer(limit, lambda: self._end(job, proc)))
+                if self.warn_after is None:
+                    timers.append(threading.Timer(limit - float(before or 60), warn))
+                else:
+                    output = Path(record["env"]["HOPPERFLOW_OUTPUT"])
+                    threading.Thread(target=self._warn_on_progress,
+                                     args=(output, proc, warn), daemon=True).start()
+            timers.append(threading.Timer(limit, lambda: self._walltime(job, proc, log)))
             for t in timers:
                 t.daemon = True
                 t.start()
@@ -386,6 +404,26 @@ class Scheduler:
         self._reap(proc)
         shutil.rmtree(self.state / "jobs" / job / "steps", ignore_errors=True)
         return {"job": job, "code": code, "seconds": time.time() - start, "log": log}
+
+    def _warn_on_progress(self, output: Path, proc: subprocess.Popen, warn) -> None:
+        """Call ``warn`` once the job running as ``proc`` has advanced the campaign in
+        ``output`` by ``self.warn_after`` simulated seconds or finished a realization."""
+        def state():
+            try:
+                tasks = json.loads((output / "progress.json").read_text())["tasks"]
+            except (OSError, ValueError, KeyError):
+                tasks = {}
+            done = len(list((output / "tasks").glob("*.h5"))) if (output / "tasks").is_dir() \
+                else 0
+            return {k: float(v.get("time") or 0.0) for k, v in tasks.items()}, done
+        start, done_at_start = state()
+        while proc.poll() is None:
+            times, done = state()
+            advanced = sum(max(t - start.get(k, 0.0), 0.0) for k, t in times.items())
+            if done > done_at_start or advanced >= self.warn_after:
+                warn()
+                return
+            time.sleep(0.1)
 
     def _run_pbs(self, job: str, record: dict) -> dict:
         directives = self._directives(record["script"], "#PBS")
@@ -420,7 +458,7 @@ class Scheduler:
         with open(log, "w") as out:
             proc = subprocess.Popen(["bash", str(script)], cwd=Path.home(), env=env, stdout=out,
                                     stderr=subprocess.STDOUT, start_new_session=True)
-            timer = threading.Timer(limit, lambda: self._end(job, proc))
+            timer = threading.Timer(limit, lambda: self._walltime(job, proc, log))
             timer.daemon = True
             timer.start()
             code = proc.wait(timeout=limit + 60)
@@ -434,6 +472,25 @@ class Scheduler:
             self.signalled.append((job, pid, signal.Signals(signum).name))
         except ProcessLookupError:
             pass
+
+    def _walltime(self, job: str, proc: subprocess.Popen, log: Path) -> None:
+        """The walltime. A job whose campaign has already stopped at its own deadline (the
+        log says so) is given DEADLINE_GRACE seconds to finish its checkpoint and exit first:
+        the tests' margins (HOPPERFLOW_WARN_SECONDS, a few seconds) stand for a real job's
+        minutes, and how long the shutdown takes is the machine's load, not the logic under
+        test. Whether the deadline came first is an event the tests read (``deadlines``)."""
+        try:
+            text = log.read_text(errors="replace")
+        except OSError:
+            text = ""
+        if "the deadline (" in text and "has come" in text:
+            self.deadlines.append(job)
+            stop = time.monotonic() + DEADLINE_GRACE
+            while proc.poll() is None and time.monotonic() < stop:
+                time.sleep(0.05)
+            if proc.poll() is not None:
+                return
+        self._end(job, proc)
 
     def _end(self, job: str, proc: subprocess.Popen) -> None:
         """The walltime: SIGTERM to every process of the job, SIGKILL after KILL_WAIT."""
@@ -492,10 +549,10 @@ def setup_campaign(tmp_path: Path, realizations: int = 6, max_time: float = 3.0,
     return submit, tmp_path / "scratch" / "out"
 
 
-MAX_CHAIN = 24
-"""Submissions a chain may take to finish the long realization: each job gets a few seconds of
-work between start-up and the warning, fewer on a loaded machine (8 ran out once, with two other
-jobs on the two cores); how many it takes is the machine's speed, not the chain's logic."""
+MAX_CHAIN = 10
+"""Submissions the chain test allows: its two realizations hold 40 simulated seconds and each
+job is warned only after 6 of them (an event, not the clock), so 7 jobs do it; the cap of the
+job scripts (HOPPERFLOW_MAX_SUBMITS) is set to this too."""
 
 
 def read_log(run: dict) -> str:
@@ -510,18 +567,22 @@ def test_slurm_warning_reaches_every_rank_and_the_chain_requeues_until_complete(
     interrupted, the job requeues itself (same job, same options) without repeating --fresh,
     and the requeued jobs finish the campaign and stop the chain.
 
-    One long realization per rank: longer than a job's window before the signal (walltime less
-    start-up, 2-6 s with the machine's load), so the first job is always interrupted and each
-    realization continues from its checkpoints over two or more jobs."""
+    One long realization per rank (20 s of simulated time each). The warning comes by an
+    event, not the clock (Scheduler.run_all's ``warn_after``): once a job has advanced the two
+    realizations by 6 simulated seconds between them, so every job does work however loaded
+    the machine is (on the clock, a job that spent its window starting up under load did none,
+    and the chain ran out of submissions), and the realizations continue from their
+    checkpoints over two or more jobs. The walltime (10 min) is only a backstop."""
     submit, output = setup_campaign(tmp_path, realizations=1, long=True)
-    job = scheduler.submit(["sbatch", "--nodes=1", "--ntasks-per-node=2", "--time=0:15",
+    job = scheduler.submit(["sbatch", "--nodes=1", "--ntasks-per-node=2", "--time=10:00",
                             "--signal=USR1@6", "--account=ab123", "jobs/slurm.sh", "grid.toml",
                             "--fresh", "--no-report"], submit,
                            HOPPERFLOW_OUTPUT=str(output), HOPPERFLOW_WARN_SECONDS="1",
                            HOPPERFLOW_MAX_SUBMITS=str(MAX_CHAIN))
-    runs = scheduler.run_all(job, limit=MAX_CHAIN)
-    first, log = runs[0], read_log(runs[-1])
-    assert first["seconds"] < 14, "the first job ran into its walltime"
+    runs = scheduler.run_all(job, limit=MAX_CHAIN, warn_after=6.0)
+    log = read_log(runs[-1])
+    assert not [s for s in scheduler.signalled if s[2] == "walltime"], \
+        "a job ran into its walltime"
     usr1 = [pid for j, pid, name in scheduler.signalled if name == "SIGUSR1"]
     assert len(usr1) >= 2, "SIGUSR1 did not reach both ranks"
     assert "SIGUSR1 received" in log and "checkpointing" in log
@@ -531,7 +592,8 @@ def test_slurm_warning_reaches_every_rank_and_the_chain_requeues_until_complete(
         [["requeue", job]] * (len(runs) - 1)
     assert "--fresh applied to the first job of the chain; not repeated" in log
     assert "stop: complete" in log, log
-    assert runs[-1]["code"] == 0 and 2 <= len(runs) <= MAX_CHAIN
+    # 40 simulated seconds, at least 6 a job (and what it did while checkpointing).
+    assert runs[-1]["code"] == 0 and 2 <= len(runs) <= 8
     # Every job ran with the size of the first: requeue keeps the job's own options.
     sruns = [c["argv"] for c in scheduler.calls("srun") if "campaign" in c["argv"]
              and "warm" not in c["argv"]]
@@ -560,8 +622,8 @@ def test_slurm_mpirun_launcher_stops_by_the_deadline_and_a_refused_requeue_falls
     runs = scheduler.run_all(job)
     assert len(runs) == 2, [read_log(r) for r in runs]
     log = read_log(runs[-1])  # one log: the new job appends to the first one's
-    assert runs[0]["seconds"] < 13, log
     assert "the deadline" in log and "checkpointing" in log
+    assert not [s for s in scheduler.signalled if s[2] == "walltime"], log
     assert ["show", "job", "-o", job] in [c["argv"] for c in scheduler.calls("scontrol")]
     assert f"scontrol requeue {job} was refused" in log and "presently disabled" in log
     assert "resubmitted: Submitted batch job" in log
@@ -672,8 +734,8 @@ def test_pbs_chain_resubmits_with_the_jobs_own_options_up_to_the_cap(scheduler, 
     runs = scheduler.run_all(job)
     assert len(runs) == 2, [read_log(r) for r in runs]
     first, second = read_log(runs[0]), read_log(runs[1])
-    assert runs[0]["seconds"] < 10.5, first
     assert "the deadline" in first and "resubmitted as job" in first
+    assert runs[0]["job"] not in [j for j, _, s in scheduler.signalled if s == "walltime"]
     assert "--fresh applied to the first job of the chain; not repeated" in second
     assert "2 submissions reached" in second
     qsubs = [c["argv"] for c in scheduler.calls("qsub")]
