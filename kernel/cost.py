@@ -16,8 +16,15 @@ BEVERLOO_C = 1.14
 BEVERLOO_K = 1.20
 """Discharge rate N/T = C (φ/a_d) √g (D − k d)^{3/2} (a_d the mean grain's area, φ = 0.82):
 fitted to the default scene's full discharges at θ = 45° (Table 4, docs/validation.md: 39.78 s
-at D = 2.7 cm, the mean of 17, and 14.65 s at 4.5 cm, with issue 22's rim). Rough by design: it
-ranks tasks and plans core-hours, jams and the wall angle aside."""
+at D = 2.7 cm, the mean of 17, and 14.65 s at 4.5 cm, with issue 22's rim); other wall angles
+through FLUX_BY_ANGLE. Rough by design: it ranks tasks and plans core-hours, jams aside."""
+
+FLUX_BY_ANGLE = ((15.0, 0.84), (30.0, 0.90), (45.0, 1.0), (60.0, 1.13))
+"""(wall angle θ in degrees, discharge rate over the rate at 45°): measured on 2,000-grain
+discharges at D = 4.1 and 5 cm (examples/flux-angle.toml; the two outlets agree within 1.5 %:
+0.846/0.839, 0.895/0.904, 1/1, 1.141/1.112; BENCHMARKS.md, "Cost model against the wall
+angle"). Linear between the angles, held at the ends beyond them: below 15° the flux falls
+towards the θ = 0 hopper's never-emptying, which max_time caps; above 60° it is not measured."""
 
 JAM_PROBABILITY_2P7CM = 7.9e-4
 JAM_PROBABILITY_DECAY = 427.0
@@ -41,7 +48,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     counted for every realization, also those whose packing will come from the cache: the
     recorded cost of a cached packing is its settling's (``packing_settle_wall_time``). The
     discharge as N over a 2D Beverloo rate with C = BEVERLOO_C, k = BEVERLOO_K (grains at area
-    fraction 0.82), capped at max_time, at N/2 grains on average. A recirculating run (or one
+    fraction 0.82) times :func:`flux_factor` of the wall angle, capped at max_time, at N/2 grains
+    on average. A recirculating run (or one
     with a target) lasts until its first target: target_grains over the same rate, or
     target_jams over :func:`jam_probability`, capped at max_time, at all N grains throughout
     when recirculating. Returns grain_steps, simulated_time (s) and core_seconds at the given
@@ -54,7 +62,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     fall = math.sqrt(2 * lattice_height / GRAVITY)
     settle = max(SETTLE_PER_FALL * fall + SETTLE_OFFSET, fall + 0.1)
     opening = max(scene.outlet_width - BEVERLOO_K * d, 0.2 * d)
-    grains_per_second = BEVERLOO_C * (0.82 / (math.pi * d**2 / 4)) * math.sqrt(GRAVITY) * opening**1.5
+    grains_per_second = (BEVERLOO_C * (0.82 / (math.pi * d**2 / 4)) * math.sqrt(GRAVITY)
+                         * opening**1.5 * flux_factor(scene.wall_angle))
     # A run lasts until its first target: a discharge's grains are at most its fill.
     grains = scene.target_grains or (math.inf if scene.recirculate else scene.n_grains)
     if scene.target_jams:
@@ -66,6 +75,17 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     grain_steps = (settle * scene.n_grains + discharge * mean_grains) / scene.time_step
     return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
             "core_seconds": grain_steps / grain_steps_per_second}
+
+
+def flux_factor(wall_angle: float) -> float:
+    """The discharge rate at wall angle θ (degrees) over the rate at 45° (FLUX_BY_ANGLE)."""
+    angles, factors = zip(*FLUX_BY_ANGLE)
+    if wall_angle <= angles[0]:
+        return factors[0]
+    for (a0, f0), (a1, f1) in zip(FLUX_BY_ANGLE, FLUX_BY_ANGLE[1:]):
+        if wall_angle <= a1:
+            return f0 + (f1 - f0) * (wall_angle - a0) / (a1 - a0)
+    return factors[-1]
 
 
 def jam_probability(outlet_width: float) -> float:

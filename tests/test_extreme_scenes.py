@@ -63,6 +63,24 @@ def test_youngs_modulus_sets_time_step_and_cost():
     assert dt[-1] == pytest.approx(8.39e-7, rel=0.01)
 
 
+def test_the_cost_model_prices_the_wall_angle_by_its_measured_flux():
+    """A shallow hopper discharges more slowly and costs more (kernel.cost.FLUX_BY_ANGLE,
+    measured at 15-60°): the discharge part of the cost scales as 1/flux_factor(θ), linear
+    between the measured angles and held beyond them."""
+    from kernel.cost import FLUX_BY_ANGLE, flux_factor
+
+    assert [flux_factor(a) for a, _ in FLUX_BY_ANGLE] == [f for _, f in FLUX_BY_ANGLE]
+    assert flux_factor(37.5) == pytest.approx(0.95)
+    assert flux_factor(5.0) == flux_factor(15.0) and flux_factor(80.0) == flux_factor(60.0)
+    base = Scene(n_grains=2000)
+    settle = estimate_cost(base.replace(n_grains=2000, recirculate=True, target_grains=1))
+    flow = {a: estimate_cost(base.replace(wall_angle=a))["grain_steps"] - settle["grain_steps"]
+            for a in (15.0, 30.0, 45.0, 60.0)}
+    for a in flow:
+        assert flow[a] * flux_factor(a) == pytest.approx(flow[45.0], rel=0.02)
+    assert flow[15.0] > flow[30.0] > flow[45.0] > flow[60.0]
+
+
 @pytest.mark.parametrize("youngs_modulus", [3e5, 1e6, 1e8])
 def test_soft_to_stiff_grains_discharge(youngs_modulus):
     scene = Scene(**SMALL, collision_time=0.0, youngs_modulus=youngs_modulus)
