@@ -14,8 +14,9 @@ discharge campaign's point at the same outlet width and wall angle:
   errors (on the log scale);
 - whether its survival times are exponential (bootstrap goodness of fit) and stationary (the
   jam rate's log-linear trend against elapsed flowing time), as the report tests them;
-- cost per observed jam: the core-seconds of its realizations (discharge and settling, wall
-  time of one rank each) over the jams they saw, and the discharge's over its.
+- cost per observed jam: the grain-steps of its realizations (discharge and settling; what a
+  core-second buys does not enter) over the jams they saw, against the discharge's, and the
+  core-seconds (wall time of one rank each) as measured, load and all.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ def _points(ds) -> list[dict]:
         grains = float(ds["grains_exited"].values[tasks].sum())
         core_s = float(np.nansum(ds["wall_time"].values[tasks])
                        + np.nansum(ds["settle_wall_time"].values[tasks]))
+        steps = float(np.nansum(ds["grain_steps"].values[tasks])
+                      + np.nansum(ds["settle_grain_steps"].values[tasks]))
         flowing = float(np.nansum(ds["end_time"].values[tasks])
                         - np.nansum(ds["shaking_time"].values[tasks]))
         out.append({
@@ -68,6 +71,8 @@ def _points(ds) -> list[dict]:
             "core_seconds": core_s, "simulated_seconds": flowing,
             "core_seconds_per_jam": core_s / jams if jams else math.inf,
             "core_seconds_per_grain": core_s / grains if grains else math.nan,
+            "grain_steps": steps,
+            "grain_steps_per_jam": steps / jams if jams else math.inf,
             "exponential_p": float(surv["gof_pvalue"].values[i]),
             "trend_per_s": float(rate["trend"].values[i]),
             "trend_p": float(rate["pvalue_trend"].values[i]),
@@ -94,6 +99,8 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
             row["flux_ratio"] = {"ratio": f, "low": f * math.exp(-1.96 * s),
                                  "high": f * math.exp(1.96 * s)}
             row["cost_per_jam_ratio"] = d["core_seconds_per_jam"] / r["core_seconds_per_jam"]
+            # Grain-steps (settling included) do not depend on the machine or its load.
+            row["steps_per_jam_ratio"] = d["grain_steps_per_jam"] / r["grain_steps_per_jam"]
             row["cost_per_grain_ratio"] = (d["core_seconds_per_grain"]
                                            / r["core_seconds_per_grain"])
         rows.append(row)
@@ -103,7 +110,7 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
 def _print(rows: list[dict]) -> None:
     head = (f"{'D cm':>5} {'fill':>5} {'real':>4} {'jams':>5} {'p/grain':>9} {'vs discharge (95 %)':>22}"
             f" {'p':>6} {'flux g/s':>8} {'vs discharge':>18} {'exp p':>6} {'trend p':>7}"
-            f" {'core-s/jam':>10} {'cheaper':>7}")
+            f" {'core-s/jam':>10} {'Gsteps/jam':>10} {'cheaper':>7}")
     print(head)
     for row in rows:
         r, d = row["recirculating"], row["discharge"]
@@ -117,7 +124,8 @@ def _print(rows: list[dict]) -> None:
                  + f" {j['pvalue']:6.3f} {1000 * r['mass_flux']:8.2f} "
                  + f"{f['ratio']:6.3f} ({f['low']:.3f}-{f['high']:.3f})".rjust(18)
                  + f" {r['exponential_p']:6.2f} {r['trend_p']:7.3f}"
-                 + f" {r['core_seconds_per_jam']:10.0f} {row['cost_per_jam_ratio']:6.2f}x")
+                 + f" {r['core_seconds_per_jam']:10.0f} {r['grain_steps_per_jam'] / 1e9:10.3f}"
+                 + f" {row['steps_per_jam_ratio']:6.2f}x")
         print(line)
     seen = {}
     for row in rows:
@@ -128,8 +136,8 @@ def _print(rows: list[dict]) -> None:
         print(f"discharges at D = {100 * d['outlet_width']:.2f} cm: {d['realizations']} "
               f"realizations of {d['n_grains']} grains, {d['n_jams']} jams, "
               f"{d['jams_per_grain']:.2e} per grain, flux {1000 * d['mass_flux']:.2f} ± "
-              f"{1000 * d['mass_flux_se']:.2f} g/s, {d['core_seconds_per_jam']:.0f} core-s per "
-              f"jam")
+              f"{1000 * d['mass_flux_se']:.2f} g/s, {d['core_seconds_per_jam']:.0f} core-s and "
+              f"{d['grain_steps_per_jam'] / 1e9:.3f} x 10^9 grain-steps per jam")
 
 
 def main(argv=None) -> int:
