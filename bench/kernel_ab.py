@@ -74,7 +74,10 @@ def variant(base, change):
     return st
 
 def run(st, steps):
-    status = advance(*st.tuples(), st["ist"][L.S_STEP] + steps)
+    stop = st["ist"][L.S_STEP] + steps
+    status = advance(*st.tuples(), stop)
+    while status == getattr(L, "JAM_SEEN", -1):  # a pause at a jam's detection: go on
+        status = advance(*st.tuples(), stop)
     if status != L.CHUNK_DONE:
         raise RuntimeError(f"advance returned status {status}")
 

@@ -77,6 +77,8 @@ def time_kernel(run: Realization, steps: int, repeats: int = 1) -> dict:
         r0 = st["ist"][L.S_REBUILDS]
         t0 = time.perf_counter()
         status = advance(*st.tuples(), start + steps)
+        while status == L.JAM_SEEN:  # a pause at a jam's detection, to read its arch: go on
+            status = advance(*st.tuples(), start + steps)
         elapsed = time.perf_counter() - t0
         if status not in (L.CHUNK_DONE,) and status not in L.FINISHED:
             raise RuntimeError(f"benchmark run stopped with status {status}")
