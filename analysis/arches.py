@@ -36,7 +36,7 @@ def arch_table(ds: xr.Dataset) -> xr.Dataset:
     pts = data.points(ds)
     n = pts.sizes["point"]
     names = ("arch_size", "arch_span_x", "arch_span_y", "arch_rim_feet")
-    out = {k: np.zeros(n) for k in ("n_jams", "n_stored", "n_arches")}
+    out = {k: np.zeros(n, np.int64) for k in ("n_jams", "n_stored", "n_arches")}
     for name in names:
         out[name] = np.full(n, np.nan)
         out[name + "_se"] = np.full(n, np.nan)

@@ -174,6 +174,18 @@ def test_a_campaign_keeps_the_arches_and_shows_a_jam_without_re_running(tmp_path
     assert main(["show", str(output), "--task", task_id[:10], "--jam", str(within),
                  "-o", str(again)]) == 0
     assert again.read_bytes() == picture.read_bytes()
+    # The report's arch section: its table, the distributions and the gallery from the tasks.
+    from analysis.report import write_report
+
+    report = write_report(output, snapshots=False, n_resamples=19)
+    assert "Arches at the jams" in (report / "index.html").read_text()
+    for name in ("arch_statistics", "arch_gallery"):
+        assert Image.open(report / "figures" / f"{name}.png").size[0] > 800
+    import csv
+
+    rows = list(csv.DictReader((report / "tables" / "arches.csv").open()))
+    assert len(rows) == 1 and rows[0]["n_jams"] == rows[0]["n_arches"] == str(n_jams)
+    assert float(rows[0]["arch_size"]) == pytest.approx(size.mean())
     # Bad input names the option.
     assert main(["show", str(output), "--jam", str(n_jams)]) == 2
     assert "--jam" in capsys.readouterr().err
