@@ -220,3 +220,15 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
         main([str(tmp_path / "d"), "--against", str(tmp_path / "d")])
     assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d")]) == 0
     assert "2.70" in capsys.readouterr().out
+
+
+def test_settle_study_reports_each_packing_and_refused_steps(capsys):
+    from bench.settle import main, settle_one
+
+    row = settle_one(300, "gear4", 30.0, 1)
+    assert row["outcome"] == "settled" and 0.1 < row["settle_time"] < 3.0
+    assert settle_one(300, "gear4", 10.0, 1)["outcome"] == "refused (steps_per_collision)"
+    assert main(["--sizes", "300", "--deltas", "30", "--seeds", "1"]) == 0
+    assert "1/1 settled" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["--sizes", "many"])
