@@ -62,7 +62,8 @@ def _points(ds) -> list[dict]:
                         - np.nansum(ds["shaking_time"].values[tasks]))
         out.append({
             "point": int(point), "outlet_width": float(scene["outlet_width"]),
-            "wall_angle": float(scene["wall_angle"]), "n_grains": int(scene["n_grains"]),
+            "wall_angle": float(scene["wall_angle"]),
+            "n_grains": int(np.median(ds["n_grains"].values[tasks])),
             "recirculating": recirculating, "realizations": int(tasks.size),
             "n_jams": jams, "grains_discharged": grains,
             "jams_per_grain": jams / grains if grains else math.nan,
