@@ -88,6 +88,13 @@ _FIXES = {
 }
 
 
+def _empty_snapshots(st, stored: int) -> None:
+    """Give a flowing run's state the jam snapshot arrays (kernel.arches), counting ``stored``
+    jams as already past (they keep no snapshot)."""
+    st.update(arches.empty_snapshots())
+    st["arch_jams"] = np.array([stored], np.int64)
+
+
 @dataclass(frozen=True)
 class RunResult:
     """What one realization measured (docs/ARCHITECTURE.md lists every field with units)."""
@@ -322,6 +329,7 @@ class Realization:
         st = self.state
         self._packing_fraction = packing_fraction(st, self.scene)
         S.open_outlet(st, self.scene, self.seed)
+        _empty_snapshots(st, 0)
         _, bin_walls = load_kernels()
         bin_walls(st["wall_base"], st["prm"], st["iprm"], st["wall_cell_start"], st["wall_order"])
         self.phase = "flowing"
@@ -372,12 +380,9 @@ class Realization:
         """Keep the outlet of a jam detected by the last kernel call (which paused right after
         its detection, kernel.arches)."""
         st = self.state
-        n_jams = int(st["ist"][L.S_N_JAMS])
         if "arch_jams" not in st:
-            # A run that began before snapshots were stored (an older checkpoint) keeps none
-            # of the jams it had logged by then.
-            st.update(arches.empty_snapshots())
-            st["arch_jams"] = np.array([n_jams], np.int64)
+            return  # settling: no monitor (the snapshot arrays come with the opening)
+        n_jams = int(st["ist"][L.S_N_JAMS])
         if st["arch_jams"][0] < n_jams:
             arches.append_snapshot(st, arches.outlet_snapshot(st, self.scene, n_jams - 1))
             st["arch_jams"][0] = n_jams
@@ -539,6 +544,9 @@ class Realization:
             # Checkpoints from before the count was written as each shake starts hold 0 for a
             # jam still being shaken.
             st["jam_i"][n_jams - 1, 0] = max(st["jam_i"][n_jams - 1, 0], ist[L.S_SHAKES_THIS])
+        if str(attrs["phase"]) != "settling" and "arch_jams" not in st:
+            # Written before the jams' outlets were stored: the jams logged so far have none.
+            _empty_snapshots(st, n_jams)
         run.state = st
         run.phase = str(attrs["phase"])
         run.status = str(attrs["status"])
