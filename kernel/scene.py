@@ -67,8 +67,12 @@ SHAKE_PROFILES = ("smooth", "sine")
 # (ωΔt = 0.49) and e = 1e-4 at δ = 200 (γΔt = 0.09). Gear's ω limit was first set just below
 # the δ = 20 failure (ωΔt = 0.31); at its δ = 21 (0.296) settling turned out to hang on
 # round-off (2 of 8 seeds never settled after a change of summation order), while δ = 22-28
-# settled every seed in 0.5 s, so it is 0.28 (δ ≥ 23 for the default materials).
-STABILITY_LIMITS = {"gear4": (0.28, 0.1), "verlet": (0.32, 0.15)}
+# settled every seed in 0.5 s, so it became 0.28 (δ ≥ 23). That was 300-grain packings: at
+# δ = 23 (ω Δt = 0.271), 4 of 8 500-grain and 0 of 8 2,000-grain packings settled; at δ = 26
+# (0.240) all of those but 0 of 4 of the default 8,750 grains; at δ = 30 (0.208) every size
+# (bench.settle, docs/numerics.md "Settling across packing sizes"). So it is 0.21 (δ ≥ 30 for
+# the default materials).
+STABILITY_LIMITS = {"gear4": (0.21, 0.1), "verlet": (0.32, 0.15)}
 """Integrator → (largest ω Δt, largest γ Δt)."""
 
 

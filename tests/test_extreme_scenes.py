@@ -200,8 +200,9 @@ def test_default_materials_unstable_steps_are_refused(integrator, delta):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_default_materials_settle_at_gears_smallest_accepted_step(seed):
-    """Gear at δ = 23 (its minimum for the default materials; δ = 21 sat on the edge, see
-    docs/numerics.md gap 1)."""
+    """Gear at δ = 30 (its minimum for the default materials since 500- to 8,750-grain
+    packings failed to settle at 23 and 26, docs/numerics.md "Settling across packing sizes";
+    δ = 21 sat on the edge for 300 grains, gap 1)."""
     from bench.work_precision import HOPPER
 
     scene = _smallest_accepted(**{**HOPPER, "n_grains": 300, "fields": False},
