@@ -123,7 +123,8 @@ def _print(rows: list[dict]) -> None:
         j, f = row["jam_ratio"], row["flux_ratio"]
         line += (f"{j['ratio']:6.2f} ({j['low']:.2f}-{j['high']:.2f})".rjust(22)
                  + f" {j['pvalue']:6.3f} {1000 * r['mass_flux']:8.2f} "
-                 + f"{f['ratio']:6.3f} ({f['low']:.3f}-{f['high']:.3f})".rjust(18)
+                 + (f"{f['ratio']:6.3f} ({f['low']:.3f}-{f['high']:.3f})" if math.isfinite(
+                     f["low"]) else f"{f['ratio']:6.3f} (one real.)").rjust(18)
                  + f" {r['exponential_p']:6.2f} {r['trend_p']:7.3f}"
                  + f" {r['core_seconds_per_jam']:10.0f} {r['grain_steps_per_jam'] / 1e9:10.3f}"
                  + f" {row['steps_per_jam_ratio']:6.2f}x")
