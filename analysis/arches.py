@@ -17,6 +17,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from . import data
+from .figures import _colours
 
 CM = 100.0
 GALLERY_POINTS = 6
@@ -79,7 +80,7 @@ def distributions(ds: xr.Dataset) -> Figure:
     groups = _outlet_groups(ds)
     fig = Figure(figsize=(12.0, 4.0), layout="constrained")
     ax_hist, ax_size, ax_span = fig.subplots(1, 3)
-    colours = [data_colour(k, len(groups)) for k in range(len(groups))]
+    colours = _colours(len(groups))
     widths, size_mean, size_se, span = [], [], [], {"x": ([], []), "y": ([], [])}
     largest = 1
     for (width, jams), colour in zip(groups, colours):
@@ -126,12 +127,6 @@ def distributions(ds: xr.Dataset) -> Figure:
     for ax in (ax_hist, ax_size, ax_span):
         ax.grid(alpha=0.3)
     return fig
-
-
-def data_colour(k: int, n: int):
-    from matplotlib import colormaps
-
-    return colormaps["viridis"](0.05 + 0.8 * k / max(n - 1, 1))
 
 
 def gallery_items(ds: xr.Dataset, tasks_dir: Path) -> list[tuple[int, list]]:

@@ -188,9 +188,6 @@ SHARD_TASKS = 500
 
 ARCH_STATISTICS = ("arch_size", "arch_span_x", "arch_span_y", "arch_rim_feet")
 """Per-jam arch statistics of a task file (kernel.arches); NaN where it has none."""
-_ARRAYS = ("jam_time", "detection_time", "survival_time", "shakes", "jam_grains_remaining",
-           "jam_grains_discharged", "shake_start", "sample_time", "grains_remaining",
-           *ARCH_STATISTICS)
 
 
 @dataclass

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import layout as L
-from .geometry import on_rim
+from .geometry import rim_mask
 
 # Grains and wall particles whose centres lie within D/2 + SNAPSHOT_REACH · d_l of the outlet's
 # centre are kept. An arch at the paper's outlets (D ≤ 5 cm, ≤ 6.5 d_l) rises about D/2 over
@@ -64,11 +64,8 @@ def outlet_snapshot(st, scene, jam: int) -> dict[str, np.ndarray]:
     wall_vel = np.array([fs[L.F_WVEL_X], fs[L.F_WVEL_Y]])
     r_w = 0.5 * scene.wall_particle_diameter
     wall_near = np.hypot(walls[:, 0], walls[:, 1]) < reach + r_w
-    wall_idx = np.flatnonzero(wall_near)
-    walls = walls[wall_idx]
-    base = st["wall_base"][wall_idx]
-    rim = np.array([on_rim(bx, by, prm[L.P_RIM_X], prm[L.P_RIM_LENGTH], r_w)
-                    for bx, by in base], dtype=float)
+    rim = rim_mask(st["wall_base"][wall_near], scene).astype(float)
+    walls = walls[wall_near]
 
     kn = prm[L.P_KN]
     pairs, forces = [], []

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .scene import GRAVITY, Scene
 
 MEASURED_RATE = 2.9e7
@@ -78,14 +80,10 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
 
 
 def flux_factor(wall_angle: float) -> float:
-    """The discharge rate at wall angle θ (degrees) over the rate at 45° (FLUX_BY_ANGLE)."""
+    """The discharge rate at wall angle θ (degrees) over the rate at 45° (FLUX_BY_ANGLE; np.interp
+    holds the end values beyond the measured angles)."""
     angles, factors = zip(*FLUX_BY_ANGLE)
-    if wall_angle <= angles[0]:
-        return factors[0]
-    for (a0, f0), (a1, f1) in zip(FLUX_BY_ANGLE, FLUX_BY_ANGLE[1:]):
-        if wall_angle <= a1:
-            return f0 + (f1 - f0) * (wall_angle - a0) / (a1 - a0)
-    return factors[-1]
+    return float(np.interp(wall_angle, angles, factors))
 
 
 def jam_probability(outlet_width: float) -> float:

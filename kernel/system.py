@@ -162,8 +162,6 @@ class System:
         st = self.state
         target = st["ist"][L.S_STEP] + n_steps
         status = advance(*st.tuples(), target)
-        while status == L.JAM_SEEN:  # a hand-placed system with its monitor on: go on
-            status = advance(*st.tuples(), target)
         if status in L.ERRORS:
             from .realization import KernelError
 

@@ -191,3 +191,29 @@ def test_a_campaign_keeps_the_arches_and_shows_a_jam_without_re_running(tmp_path
     assert "--jam" in capsys.readouterr().err
     assert main(["show", str(output), "--jam", "0", "--time", "3"]) == 2
     assert "--jam" in capsys.readouterr().err
+
+
+def test_the_snapshots_normal_forces_are_the_kernels():
+    """outlet_snapshot computes each contact's normal force in numpy; summed over a grain's
+    contacts it must be the load the kernel's own force loop gives that grain
+    (Frame.normal_force), for every grain whose contacts all lie inside the snapshot."""
+    from kernel.arches import outlet_snapshot
+
+    scene = Scene(**{**JAMMING, "rim_length": 0.008})  # rim and wall particles both in it
+    run = Realization(scene, 3, packing_cache=False)
+    run.settle()
+    run.advance(0.3)
+    frame = run.frame()
+    jam = jam_snapshot(outlet_snapshot(run.state, scene, 0), 0)
+    assert jam.wall_rim.any() and not jam.wall_rim.all()
+    load = np.zeros(len(jam.xy))
+    np.add.at(load, jam.pairs[:, 0], jam.normal_force)
+    grain = jam.pairs[:, 1] >= 0
+    np.add.at(load, jam.pairs[grain, 1], jam.normal_force[grain])
+    reach = 0.5 * scene.outlet_width + 3 * scene.large_diameter
+    inner = np.hypot(*jam.xy.T) < reach - 2 * scene.large_diameter
+    assert inner.sum() >= 5
+    for i in np.flatnonzero(inner):
+        k = np.flatnonzero(np.all(frame.position == jam.xy[i], axis=1))
+        assert k.size == 1
+        assert load[i] == pytest.approx(frame.normal_force[k[0]], rel=1e-9, abs=1e-12)
