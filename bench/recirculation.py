@@ -3,7 +3,7 @@ discharged, mass flux, and core-seconds per observed jam, point by point, from f
 campaigns.
 
     python -m bench.recirculation runs/recirculation-check runs/recirculation-fill \\
-        --against runs/fidelity [--json]
+        --against runs/fidelity [runs/discharge-wide ...] [--json]
 
 Every point of the recirculating campaigns (``recirculate = true``) is compared with the
 discharge campaign's point at the same outlet width and wall angle:
@@ -16,7 +16,9 @@ discharge campaign's point at the same outlet width and wall angle:
   jam rate's log-linear trend against elapsed flowing time), as the report tests them;
 - cost per observed jam: the grain-steps of its realizations (discharge and settling; what a
   core-second buys does not enter) over the jams they saw, against the discharge's, and the
-  core-seconds (wall time of one rank each) as measured, load and all.
+  core-seconds (wall time of one rank each) as measured, load and all; and the grain-steps
+  per grain discharged, which prices a jam where the discharges saw too few to count (the
+  cost per jam is the cost per grain over the jam probability per grain).
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ def _points(ds) -> list[dict]:
             "core_seconds_per_grain": core_s / grains if grains else math.nan,
             "grain_steps": steps,
             "grain_steps_per_jam": steps / jams if jams else math.inf,
+            "grain_steps_per_grain": steps / grains if grains else math.nan,
             "exponential_p": float(surv["gof_pvalue"].values[i]),
             "trend_per_s": float(rate["trend"].values[i]),
             "trend_p": float(rate["pvalue_trend"].values[i]),
@@ -104,6 +107,11 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
             row["steps_per_jam_ratio"] = d["grain_steps_per_jam"] / r["grain_steps_per_jam"]
             row["cost_per_grain_ratio"] = (d["core_seconds_per_grain"]
                                            / r["core_seconds_per_grain"])
+            # Where the discharges saw too few jams to price one, the cost per jam is the
+            # cost per grain over the jam probability: at an equal probability per grain
+            # (what the comparison tests where both jam) the two ratios are one.
+            row["steps_per_grain_ratio"] = (d["grain_steps_per_grain"]
+                                            / r["grain_steps_per_grain"])
         rows.append(row)
     return rows
 
@@ -111,7 +119,7 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
 def _print(rows: list[dict]) -> None:
     head = (f"{'D cm':>5} {'fill':>5} {'real':>4} {'jams':>5} {'p/grain':>9} {'vs discharge (95 %)':>22}"
             f" {'p':>6} {'flux g/s':>8} {'vs discharge':>18} {'exp p':>6} {'trend p':>7}"
-            f" {'core-s/jam':>10} {'Gsteps/jam':>10} {'cheaper':>7}")
+            f" {'core-s/jam':>10} {'Gsteps/jam':>10} {'cheaper':>7} {'per grain':>9}")
     print(head)
     for row in rows:
         r, d = row["recirculating"], row["discharge"]
@@ -127,7 +135,8 @@ def _print(rows: list[dict]) -> None:
                      f["low"]) else f"{f['ratio']:6.3f} (one real.)").rjust(18)
                  + f" {r['exponential_p']:6.2f} {r['trend_p']:7.3f}"
                  + f" {r['core_seconds_per_jam']:10.0f} {r['grain_steps_per_jam'] / 1e9:10.3f}"
-                 + f" {row['steps_per_jam_ratio']:6.2f}x")
+                 + f" {row['steps_per_jam_ratio']:6.2f}x"
+                 + f" {row['steps_per_grain_ratio']:8.2f}x")
         print(line)
     seen = {}
     for row in rows:
@@ -147,16 +156,19 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("campaigns", nargs="+", help="recirculating campaigns (output directories "
                    "or campaign.nc)")
-    p.add_argument("--against", required=True, help="the discharge campaign to compare with")
+    p.add_argument("--against", required=True, nargs="+", metavar="DISCHARGES",
+                   help="the discharge campaigns to compare with (a point is matched by outlet "
+                        "width and wall angle)")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = p.parse_args(argv)
     try:
-        discharges = _points(_open(args.against))
+        discharges = [d for path in args.against for d in _points(_open(path))]
         recirculating = [r for path in args.campaigns for r in _points(_open(path))]
     except (OSError, ValueError, KeyError) as exc:
         p.error(str(exc))
     if any(d["recirculating"] for d in discharges):
-        p.error(f"--against: {args.against} recirculates; give a campaign of discharges")
+        p.error("--against: every campaign must be of discharges (recirculate = false); "
+                f"{', '.join(args.against)} has a recirculating point")
     if not all(r["recirculating"] for r in recirculating):
         p.error("every CAMPAIGN must recirculate (recirculate = true)")
     rows = compare(recirculating, discharges)

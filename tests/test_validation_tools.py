@@ -220,6 +220,18 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
         main([str(tmp_path / "d"), "--against", str(tmp_path / "d")])
     assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d")]) == 0
     assert "2.70" in capsys.readouterr().out
+    # A second discharge campaign gives 3.1 cm its match; the cost per grain is priced there.
+    wide = synthetic.make_campaign(outlet_widths=(0.031,), wall_angles=(45.0,),
+                                   n_realizations=2, n_grains=8750, seed=7)
+    (tmp_path / "w").mkdir()
+    wide.to_netcdf(tmp_path / "w" / "campaign.nc")
+    assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), str(tmp_path / "w"),
+                 "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    r, d = rows[1]["recirculating"], rows[1]["discharge"]
+    assert d["realizations"] == 2
+    per_grain = lambda x: x["grain_steps"] / x["grains_discharged"]  # noqa: E731
+    assert rows[1]["steps_per_grain_ratio"] == pytest.approx(per_grain(d) / per_grain(r))
 
 
 def test_settle_study_reports_each_packing_and_refused_steps(capsys):
