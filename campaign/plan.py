@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -65,15 +66,60 @@ def print_plan(grid: Grid, ranks: int | None = None, tasks: bool = False,
         print(f"on {ranks} ranks: about {wall / 3600:.3g} h wall time "
               f"(at least the longest realization, {longest:.3g} s)")
     if grid.adaptive:
-        _print_adaptive_plan(grid, costs, total, output)
+        _print_adaptive_plan(grid, costs, total, output, estimates, ranks)
     if tasks:
         rows = [[t.task_id, str(t.point), str(t.realization), str(t.seed)]
                 for t in grid.tasks()]
         print(_table(rows, ["task_id", "point", "realization", "seed"]))
 
 
+def expected_jam_campaign(grid: Grid, estimates: dict[int, dict[str, float]], ranks: int):
+    """An adaptive campaign whose target is on jam statistics only, played out by the allocator
+    (:func:`campaign.adaptive.simulate` on ``ranks`` ranks) with every realization bringing the
+    jams the cost model's jam law expects (:func:`kernel.cost.jam_probability` times its
+    estimated grains discharged; the running total of jams follows the expectation) at its
+    estimated cost. Returns (table rows, wall time s), or None for a target on other statistics
+    (a flux's scatter has no prior)."""
+    from analysis import precision
+    from campaign.adaptive import Allocator, Outcome, simulate
+    from kernel import Scene
+    from kernel.cost import jam_probability
+
+    target = grid.target
+    if not all(name in precision.JAM_STATISTICS for name in target.statistics):
+        return None
+    costs = {i: float(est["core_seconds"]) for i, est in estimates.items()}
+    rate, grains = {}, {}
+    for point in grid.points:
+        scene = Scene.from_dict(point.scene_dict)
+        grains[point.index] = float(estimates[point.index]["grains_discharged"])
+        rate[point.index] = jam_probability(scene.outlet_width)
+
+    def draw(point: int, realization: int) -> Outcome:
+        mean = rate[point] * grains[point]
+        jams = math.floor(mean * (realization + 1)) - math.floor(mean * realization)
+        return Outcome(n_jams=jams, grains_discharged=int(round(grains[point])),
+                       flow_time=float(estimates[point]["simulated_time"]),
+                       core_seconds=costs[point])
+
+    allocator = Allocator(target, costs)
+    pilot = [(p.index, r) for p in grid.points for r in range(target.min_realizations)]
+    for point in grid.points:
+        allocator.extend(point.index, target.min_realizations)
+    log = simulate(allocator, draw, max(int(ranks), 1), pilot)
+    rows = []
+    for point in grid.points:
+        state = allocator.points[point.index]
+        jams = sum(o.n_jams for o in state.outcomes.values())
+        rows.append([str(point.index), point.label(), f"{rate[point.index]:.2g}",
+                     f"{grains[point.index]:.3g}", str(state.allocated), str(jams),
+                     f"{state.spent() / 3600:.3g}", allocator.reason(point.index) or "-"])
+    return rows, max((t for t, *_ in log), default=0.0)
+
+
 def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
-                         output: Path | None) -> None:
+                         output: Path | None, estimates: dict[int, dict[str, float]],
+                         ranks: int | None) -> None:
     from campaign.adaptive import state_from_store
 
     target = grid.target
@@ -91,6 +137,15 @@ def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
                   "anyway, and every point then stops on the budget", file=sys.stderr)
     which = min(bounds, key=bounds.get)
     print(f"at most {bounds[which] / 3600:.3g} core-hours (set by {which})")
+    expected = expected_jam_campaign(grid, estimates, ranks or 1)
+    if expected is not None:
+        rows, wall = expected
+        total = sum(float(r[-2]) for r in rows)
+        print(f"expected, if the jams come at the cost model's rate (kernel.cost.jam_probability,"
+              f" θ = 45° as measured; a prior, not a measurement of this grid): "
+              f"{total:.3g} core-hours, {wall / 3600:.3g} h on {ranks or 1} rank(s)")
+        print(_table(rows, ["point", "parameters", "jams/grain", "grains/real.", "real.",
+                            "jams", "core-h", "stops by"]))
     store = Store(output if output is not None else grid.settings.output)
     if store.history_path.exists():
         _, allocator = state_from_store(grid, store, costs)

@@ -54,8 +54,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     on average. A recirculating run (or one
     with a target) lasts until its first target: target_grains over the same rate, or
     target_jams over :func:`jam_probability`, capped at max_time, at all N grains throughout
-    when recirculating. Returns grain_steps, simulated_time (s) and core_seconds at the given
-    rate.
+    when recirculating. Returns grain_steps, simulated_time (s), core_seconds at the given
+    rate, and grains_discharged (what an adaptive plan's jam law is applied to).
     """
     d = (scene.small_fraction * scene.small_diameter
          + (1 - scene.small_fraction) * scene.large_diameter)
@@ -76,7 +76,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
                    else scene.n_grains - 0.5 * min(grains, scene.n_grains))
     grain_steps = (settle * scene.n_grains + discharge * mean_grains) / scene.time_step
     return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
-            "core_seconds": grain_steps / grain_steps_per_second}
+            "core_seconds": grain_steps / grain_steps_per_second,
+            "grains_discharged": min(grains, discharge * grains_per_second)}
 
 
 def flux_factor(wall_angle: float) -> float:

@@ -123,6 +123,54 @@ def test_plan_refuses_a_bad_target_option_with_exit_2(tmp_path, capsys):
     assert "budget 3 core-hours" in out and "at most" in out
 
 
+def test_plan_plays_a_jam_target_out_on_the_cost_models_jam_law(monkeypatch, capsys):
+    """A recirculating jam campaign: the narrow outlet meets the target on its pilot, the wide
+    one stops on the bound, with the realizations those rates need."""
+    import kernel.cost
+    from campaign.costs import point_estimates
+    from campaign.plan import expected_jam_campaign, print_plan
+
+    text = """\
+[campaign]
+seed = 5
+[scene]
+n_grains = 150
+hopper_width = 0.08
+recirculate = true
+target_grains = 1000
+max_time = 1000.0
+[grid]
+outlet_width = [0.021, 0.03]
+[target]
+statistics = ["jam_probability"]
+relative_error = 0.2
+min_realizations = 2
+min_jams = 25
+jam_probability_bound = 1e-4
+max_realizations = 1000
+"""
+    monkeypatch.setattr(kernel.cost, "jam_probability",
+                        lambda width: 0.01 if width < 0.025 else 1e-6)
+    grid = parse_grid(text)
+    estimates = point_estimates(grid)
+    assert all(e["grains_discharged"] == pytest.approx(1000) for e in estimates.values())
+    rows, wall = expected_jam_campaign(grid, estimates, ranks=1)
+    narrow, wide = rows
+    # 10 jams a realization: 25 jams need 3 realizations.
+    assert narrow[4:6] == ["3", "30"] and narrow[-1] == adaptive.TARGET_MET
+    # No jam in 1,000 grains a realization: the 95 % bound 3.0/E is below 1e-4 from E = 3e4.
+    assert wide[5] == "0" and wide[-1] == adaptive.JAM_BOUND
+    assert int(wide[4]) == math.ceil(-math.log(0.05) / 1e-4 / 1000)
+    cost = estimates[0]["core_seconds"]
+    assert float(narrow[6]) == pytest.approx(3 * cost / 3600, rel=1e-2)
+    # One rank runs them all, one after another.
+    assert wall == pytest.approx(3 * cost + int(wide[4]) * estimates[1]["core_seconds"])
+    print_plan(grid, ranks=1)
+    assert "expected, if the jams come at the cost model's rate" in capsys.readouterr().out
+    # A target on the flux has no prior for its scatter: nothing is played out.
+    assert expected_jam_campaign(parse_grid(GRID.format(extra="")), estimates, 1) is None
+
+
 # --- the formulas -------------------------------------------------------------------------------
 def test_relative_errors_against_a_naive_computation():
     flux = [1.0, 1.2, 0.9, 1.1, float("nan")]
