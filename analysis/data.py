@@ -171,14 +171,23 @@ def scene_of_point(ds: xr.Dataset, pts: xr.Dataset, point_index: int) -> dict:
     return scene
 
 
+RUN_LENGTH_PARAMETERS = ("max_time", "target_jams", "target_grains")
+"""Scene parameters that say how long a realization runs, not what it simulates: the jams per
+grain, the flux and the survival times of points that differ only in them are measurements
+of one hopper (a stop by the clock or by a count does not depend on what comes after it), so
+they lie on one curve. Tables still show them."""
+
+
 def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarray]:
-    """Positions on ``point`` grouped by every grid parameter except ``along``.
+    """Positions on ``point`` grouped by every grid parameter except ``along`` and the
+    :data:`RUN_LENGTH_PARAMETERS`.
 
     For a fit against outlet width (jam probability, Beverloo) each group is one curve: one
     wall angle (and one restitution, friction, ... when those vary too). Within a group the
     positions are sorted by ``along``.
     """
-    others = [n for n in grid_parameters_of_points(pts) if n != along]
+    others = [n for n in grid_parameters_of_points(pts)
+              if n != along and n not in RUN_LENGTH_PARAMETERS]
     positions = np.arange(pts.sizes["point"])
     if not others:
         groups = [positions]
@@ -196,10 +205,11 @@ def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarra
 
 def curve_coordinates(pts: xr.Dataset, groups, along: str = "outlet_width") -> dict:
     """Coordinates on ``curve`` of the curves ``groups`` (from :func:`group_points`): every grid
-    parameter but ``along``, with the value of the curve's first point (equal on the curve)."""
+    parameter but ``along`` and the run-length ones, with the value of the curve's first point (equal on the curve)."""
     first = np.array([g[0] for g in groups])
     return {name: ("curve", pts[name].values[first], dict(pts[name].attrs))
-            for name in grid_parameters_of_points(pts) if name != along}
+            for name in grid_parameters_of_points(pts)
+            if name != along and name not in RUN_LENGTH_PARAMETERS}
 
 
 def describe_point(pts: xr.Dataset, i: int) -> str:

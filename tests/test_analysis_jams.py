@@ -85,6 +85,20 @@ def test_zero_jam_points_and_curves_are_handled():
     assert np.isnan(fit["coefficient"].values).all()
 
 
+def test_points_that_differ_only_in_run_length_lie_on_one_curve():
+    """Wide outlets given a longer max_time (a [[grid]] table of their own) are still one
+    hopper: one curve, fitted as if the grid had no such axis; a wall angle still splits."""
+    ds = synthetic.make_campaign(outlet_widths=(0.030, 0.034, 0.038, 0.042),
+                                 wall_angles=(45.0, 60.0), n_realizations=6, seed=4)
+    plain = jamprob.fit(ds)
+    longer = np.where(ds["outlet_width"].values > 0.035, 400.0, 200.0)
+    timed = ds.assign_coords(max_time=("task", longer))
+    fit = jamprob.fit(timed)
+    assert fit.sizes["curve"] == 2 and "max_time" not in fit.coords
+    np.testing.assert_allclose(fit["coefficient"].values, plain["coefficient"].values)
+    assert jamprob.critical_fit(timed).sizes["curve"] == 2
+
+
 def test_constant_rate_test_holds_its_size():
     # 200 single-point campaigns (~40 jams each) with a constant rate: rejections ~ 5 %.
     n_draws, rejects_any, rejects_trend = 200, 0, 0
