@@ -28,12 +28,16 @@ discharges at D = 4.1 and 5 cm (examples/flux-angle.toml; the two outlets agree 
 angle"). Linear between the angles, held at the ends beyond them: below 15° the flux falls
 towards the θ = 0 hopper's never-emptying, which max_time caps; above 60° it is not measured."""
 
-JAM_PROBABILITY_2P7CM = 7.9e-4
-JAM_PROBABILITY_DECAY = 427.0
+JAM_PROBABILITY_2P7CM = 5.3e-4
+JAM_PROBABILITY_DECAY = 595.0
 """Jams per grain discharged ≈ JAM_PROBABILITY_2P7CM · exp(−JAM_PROBABILITY_DECAY (D − 2.7 cm))
-(D in m), for pricing a run that ends at a number of jams: a least-squares line through
-log(jams/grains) of Kondic's Table 3 at θ = 45° (261 jams in 40 × 8,750 grains at 2.7 cm, 8 at
-3.5 cm; ../shared/PAPER.md). A rough prior, wall angle and material aside."""
+(D in m), for pricing a run that ends at a number of jams: the exponential law fitted to the
+default scene's 1,000-grain recirculating hopper at θ = 45° from 2.7 to 3.9 cm
+(examples/critical-outlet-small.toml: p = exp(8.52 − 3.96 D/d), d = 0.666 cm; 54 jams in
+3.1 × 10⁶ grains; docs/validation.md, "The jam probability beyond the paper's outlets"), where
+target_jams is used. Kondic's Table 3 falls half as fast (427 per m): its discharges' wide
+outlets jam 3–10 times more per grain than a stationary outlet. A rough prior, wall angle and
+material aside."""
 
 SETTLE_PER_FALL = 4.3
 SETTLE_OFFSET = -0.6
