@@ -53,7 +53,8 @@ def status_counts(ds: xr.Dataset) -> dict[str, int]:
 
 
 def grid_parameters(ds: xr.Dataset) -> list[str]:
-    """Names of the scene parameters that are coordinates on ``task`` (vary over the grid).
+    """Names of the scene parameters that are coordinates on ``task`` (vary over the grid), and
+    of the tagged scene variables (``n_grains``) when they vary.
 
     ``outlet_width`` and ``wall_angle`` come first (always present), the others follow in the
     dataset's order.
@@ -62,6 +63,11 @@ def grid_parameters(ds: xr.Dataset) -> list[str]:
         str(name) for name, coord in ds.coords.items()
         if coord.dims == ("task",) and name not in _NON_SCENE_COORDS
     ]
+    # A scene parameter that is also a result variable (n_grains) stays a variable, tagged
+    # with its name; when it varies it is a grid axis like the coordinates.
+    names += [str(name) for name, var in ds.data_vars.items()
+              if var.dims == ("task",) and var.attrs.get("scene_parameter") == name
+              and np.unique(var.values).size > 1]
     first = [n for n in ("outlet_width", "wall_angle") if n in names]
     return first + [n for n in names if n not in first]
 
@@ -205,7 +211,8 @@ def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarra
 
 def curve_coordinates(pts: xr.Dataset, groups, along: str = "outlet_width") -> dict:
     """Coordinates on ``curve`` of the curves ``groups`` (from :func:`group_points`): every grid
-    parameter but ``along`` and the run-length ones, with the value of the curve's first point (equal on the curve)."""
+    parameter but ``along`` and the run-length ones, with the value of the curve's first point
+    (equal on the curve)."""
     first = np.array([g[0] for g in groups])
     return {name: ("curve", pts[name].values[first], dict(pts[name].attrs))
             for name in grid_parameters_of_points(pts)

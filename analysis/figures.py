@@ -33,8 +33,11 @@ def save(fig: Figure, directory: Path, name: str) -> list[Path]:
 
 
 def _curve_label(pts: xr.Dataset, members) -> str:
-    text = data.describe_point(pts, members[0])
-    return ", ".join(part for part in text.split(", ") if not part.startswith("D ="))
+    """What a curve's points share: every grid parameter but D and how long each ran (which may
+    differ along a curve, :data:`analysis.data.RUN_LENGTH_PARAMETERS`)."""
+    names = [name for name in data.grid_parameters_of_points(pts)
+             if name != "outlet_width" and name not in data.RUN_LENGTH_PARAMETERS]
+    return data.value_label(names, [pts[name].values[members[0]] for name in names])
 
 
 def _level(ds: xr.Dataset) -> str:

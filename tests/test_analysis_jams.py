@@ -99,6 +99,25 @@ def test_points_that_differ_only_in_run_length_lie_on_one_curve():
     assert jamprob.critical_fit(timed).sizes["curve"] == 2
 
 
+def test_a_grid_of_fills_is_a_grid_axis_though_n_grains_is_a_variable():
+    """n_grains stays a result variable (tagged scene_parameter); when it varies over the grid
+    its values are separate curves, and the figure names them without the run length."""
+    from analysis import data, figures
+
+    ds = synthetic.make_campaign(outlet_widths=(0.030, 0.034, 0.038), wall_angles=(45.0,),
+                                 n_realizations=4, seed=4)
+    fill = np.where(ds["realization"].values % 2 == 0, 1000, 2000)
+    ds["n_grains"] = ("task", fill, {**ds["n_grains"].attrs, "scene_parameter": "n_grains"})
+    ds["point"] = ("task", ds["point"].values * 2 + (fill == 2000))
+    ds = ds.set_coords("point").assign_coords(max_time=("task", np.full(fill.size, 600.0)))
+    assert "n_grains" in data.grid_parameters(ds)
+    fit = jamprob.fit(ds)
+    assert list(fit["n_grains"].values) == [1000, 2000]
+    pts = jamprob.per_point(ds)
+    labels = {figures._curve_label(pts, members) for members in data.group_points(pts)}
+    assert labels == {"θ = 45°, n_grains = 1000", "θ = 45°, n_grains = 2000"}
+
+
 def test_constant_rate_test_holds_its_size():
     # 200 single-point campaigns (~40 jams each) with a constant rate: rejections ~ 5 %.
     n_draws, rejects_any, rejects_trend = 200, 0, 0
