@@ -178,10 +178,13 @@ def scene_of_point(ds: xr.Dataset, pts: xr.Dataset, point_index: int) -> dict:
 
 
 RUN_LENGTH_PARAMETERS = ("max_time", "target_jams", "target_grains")
-"""Scene parameters that say how long a realization runs, not what it simulates: the jams per
-grain, the flux and the survival times of points that differ only in them are measurements
-of one hopper (a stop by the clock or by a count does not depend on what comes after it), so
-they lie on one curve. Tables still show them."""
+"""Scene parameters that say how long a realization runs, not what it simulates. In a
+recirculating hopper the jams per grain, the flux and the survival times of points that
+differ only in them are measurements of one stationary outlet (a stop by the clock or by a
+count does not depend on what comes after it), so they lie on one curve, and such a parameter
+is never joined with D into one axis. A discharge cut short measures only its early part:
+its points are put on one curve too, so compare discharges of one length there. Tables
+still show them."""
 
 
 def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarray]:
@@ -376,6 +379,8 @@ def grid_axes(pts: xr.Dataset) -> tuple[list[Axis], dict]:
     for p in varying:
         for group in groups:
             q = group[0]
+            if (p in RUN_LENGTH_PARAMETERS) != (q in RUN_LENGTH_PARAMETERS):
+                continue  # a [[grid]] table per D with its own max_time keeps D an axis
             joint = len(set(zip(column[p], column[q])))
             if joint == len(set(column[p])) == len(set(column[q])):
                 group.append(p)

@@ -92,6 +92,10 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
         match = [d for d in discharges if math.isclose(d["outlet_width"], r["outlet_width"],
                                                        abs_tol=1e-6)
                  and math.isclose(d["wall_angle"], r["wall_angle"], abs_tol=1e-6)]
+        if len(match) > 1:
+            raise ValueError(f"--against: {len(match)} discharge campaigns have a point at "
+                             f"D = {100 * r['outlet_width']:g} cm, θ = {r['wall_angle']:g}°; "
+                             "give one campaign per point")
         row = {"recirculating": r, "discharge": match[0] if match else None}
         if match:
             d = match[0]
@@ -162,16 +166,22 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = p.parse_args(argv)
     try:
-        discharges = [d for path in args.against for d in _points(_open(path))]
-        recirculating = [r for path in args.campaigns for r in _points(_open(path))]
+        against = [(path, _points(_open(path))) for path in args.against]
+        given = [(path, _points(_open(path))) for path in args.campaigns]
     except (OSError, ValueError, KeyError) as exc:
         p.error(str(exc))
-    if any(d["recirculating"] for d in discharges):
-        p.error("--against: every campaign must be of discharges (recirculate = false); "
-                f"{', '.join(args.against)} has a recirculating point")
-    if not all(r["recirculating"] for r in recirculating):
-        p.error("every CAMPAIGN must recirculate (recirculate = true)")
-    rows = compare(recirculating, discharges)
+    for path, pts in against:
+        if any(d["recirculating"] for d in pts):
+            p.error(f"--against: {path} has a recirculating point; give campaigns of "
+                    "discharges (recirculate = false)")
+    for path, pts in given:
+        if not all(r["recirculating"] for r in pts):
+            p.error(f"{path}: every CAMPAIGN must recirculate (recirculate = true)")
+    try:
+        rows = compare([r for _, pts in given for r in pts],
+                       [d for _, pts in against for d in pts])
+    except ValueError as exc:
+        p.error(str(exc))
     if args.json:
         json.dump(rows, sys.stdout, indent=1, default=float)
         print()

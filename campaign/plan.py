@@ -78,7 +78,8 @@ def expected_jam_campaign(grid: Grid, estimates: dict[int, dict[str, float]], ra
     (:func:`campaign.adaptive.simulate` on ``ranks`` ranks) with every realization bringing the
     jams the cost model's jam law expects (:func:`kernel.cost.jam_probability` times its
     estimated grains discharged; the running total of jams follows the expectation) at its
-    estimated cost. Returns (table rows, wall time s), or None for a target on other statistics
+    estimated cost. Returns (table rows, wall time s, core-seconds), or None for a target on other
+    statistics
     (a flux's scatter has no prior)."""
     from analysis import precision
     from campaign.adaptive import Allocator, Outcome, simulate
@@ -99,11 +100,13 @@ def expected_jam_campaign(grid: Grid, estimates: dict[int, dict[str, float]], ra
         mean = rate[point] * grains[point]
         jams = math.floor(mean * (realization + 1)) - math.floor(mean * realization)
         return Outcome(n_jams=jams, grains_discharged=int(round(grains[point])),
-                       flow_time=float(estimates[point]["simulated_time"]),
+                       flow_time=float(estimates[point]["discharge_time"]),
                        core_seconds=costs[point])
 
     allocator = Allocator(target, costs)
-    pilot = [(p.index, r) for p in grid.points for r in range(target.min_realizations)]
+    # The pilot in the manager's order: longest first.
+    pilot = sorted(((p.index, r) for p in grid.points for r in range(target.min_realizations)),
+                   key=lambda task: -costs[task[0]])
     for point in grid.points:
         allocator.extend(point.index, target.min_realizations)
     log = simulate(allocator, draw, max(int(ranks), 1), pilot)
@@ -114,7 +117,8 @@ def expected_jam_campaign(grid: Grid, estimates: dict[int, dict[str, float]], ra
         rows.append([str(point.index), point.label(), f"{rate[point.index]:.2g}",
                      f"{grains[point.index]:.3g}", str(state.allocated), str(jams),
                      f"{state.spent() / 3600:.3g}", allocator.reason(point.index) or "-"])
-    return rows, max((t for t, *_ in log), default=0.0)
+    spent = sum(state.spent() for state in allocator.points.values())
+    return rows, max((t for t, *_ in log), default=0.0), spent
 
 
 def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
@@ -139,8 +143,8 @@ def _print_adaptive_plan(grid: Grid, costs: dict[int, float], pilot: float,
     print(f"at most {bounds[which] / 3600:.3g} core-hours (set by {which})")
     expected = expected_jam_campaign(grid, estimates, ranks or 1)
     if expected is not None:
-        rows, wall = expected
-        total = sum(float(r[-2]) for r in rows)
+        rows, wall, spent = expected
+        total = spent / 3600.0
         print(f"expected, if the jams come at the cost model's rate (kernel.cost.jam_probability,"
               f" θ = 45° as measured; a prior, not a measurement of this grid): "
               f"{total:.3g} core-hours, {wall / 3600:.3g} h on {ranks or 1} rank(s)")

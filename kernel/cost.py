@@ -35,8 +35,8 @@ JAM_PROBABILITY_DECAY = 595.0
 default scene's 1,000-grain recirculating hopper at θ = 45° from 2.7 to 3.9 cm
 (examples/critical-outlet-small.toml: p = exp(8.52 − 3.96 D/d), d = 0.666 cm; 54 jams in
 3.1 × 10⁶ grains; docs/validation.md, "The jam probability beyond the paper's outlets"), where
-target_jams is used. Kondic's Table 3 falls half as fast (427 per m): its discharges' wide
-outlets jam 3–10 times more per grain than a stationary outlet. A rough prior, wall angle and
+target_jams is used. Kondic's Table 3 falls about 0.7 times as fast (427 per m): its
+discharges' wide outlets jam 3–10 times more per grain than a stationary outlet. A rough prior, wall angle and
 material aside."""
 
 SETTLE_PER_FALL = 4.3
@@ -59,7 +59,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     with a target) lasts until its first target: target_grains over the same rate, or
     target_jams over :func:`jam_probability`, capped at max_time, at all N grains throughout
     when recirculating. Returns grain_steps, simulated_time (s), core_seconds at the given
-    rate, and grains_discharged (what an adaptive plan's jam law is applied to).
+    rate, grains_discharged (what an adaptive plan's jam law is applied to) and discharge_time
+    (s, the flowing part).
     """
     d = (scene.small_fraction * scene.small_diameter
          + (1 - scene.small_fraction) * scene.large_diameter)
@@ -81,7 +82,8 @@ def estimate_cost(scene: Scene, grain_steps_per_second: float = MEASURED_RATE) -
     grain_steps = (settle * scene.n_grains + discharge * mean_grains) / scene.time_step
     return {"grain_steps": grain_steps, "simulated_time": settle + discharge,
             "core_seconds": grain_steps / grain_steps_per_second,
-            "grains_discharged": min(grains, discharge * grains_per_second)}
+            "grains_discharged": min(grains, discharge * grains_per_second),
+            "discharge_time": discharge}
 
 
 def flux_factor(wall_angle: float) -> float:

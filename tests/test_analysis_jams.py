@@ -97,6 +97,12 @@ def test_points_that_differ_only_in_run_length_lie_on_one_curve():
     assert fit.sizes["curve"] == 2 and "max_time" not in fit.coords
     np.testing.assert_allclose(fit["coefficient"].values, plain["coefficient"].values)
     assert jamprob.critical_fit(timed).sizes["curve"] == 2
+    # One max_time per D (a [[grid]] table each) does not make D and max_time one axis.
+    from analysis import data
+
+    per_width = ds.assign_coords(max_time=("task", 1e4 * ds["outlet_width"].values))
+    axes, _ = data.grid_axes(jamprob.per_point(per_width))
+    assert ("outlet_width",) in [axis.parameters for axis in axes]
 
 
 def test_a_grid_of_fills_is_a_grid_axis_though_n_grains_is_a_variable():

@@ -154,7 +154,7 @@ max_realizations = 1000
     grid = parse_grid(text)
     estimates = point_estimates(grid)
     assert all(e["grains_discharged"] == pytest.approx(1000) for e in estimates.values())
-    rows, wall = expected_jam_campaign(grid, estimates, ranks=1)
+    rows, wall, spent = expected_jam_campaign(grid, estimates, ranks=1)
     narrow, wide = rows
     # 10 jams a realization: 25 jams need 3 realizations.
     assert narrow[4:6] == ["3", "30"] and narrow[-1] == adaptive.TARGET_MET
@@ -165,6 +165,7 @@ max_realizations = 1000
     assert float(narrow[6]) == pytest.approx(3 * cost / 3600, rel=1e-2)
     # One rank runs them all, one after another.
     assert wall == pytest.approx(3 * cost + int(wide[4]) * estimates[1]["core_seconds"])
+    assert spent == pytest.approx(wall)
     print_plan(grid, ranks=1)
     assert "expected, if the jams come at the cost model's rate" in capsys.readouterr().out
     # A target on the flux has no prior for its scatter: nothing is played out.

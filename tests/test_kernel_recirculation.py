@@ -122,7 +122,7 @@ def test_the_cost_model_prices_a_recirculating_run_by_its_target():
     t27, t35 = (estimate_cost(base.replace(outlet_width=w, recirculate=True, target_jams=100))
                 for w in (0.027, 0.035))
     rarer = jam_probability(0.027) / jam_probability(0.035)
-    assert rarer > 10  # measured: about 100 times rarer per grain
+    assert rarer == pytest.approx(117, rel=0.02)  # the measured law: exp(595 m⁻¹ × 0.8 cm)
     # The wider outlet discharges its grains faster, by less than a factor of two.
     assert (t35["simulated_time"] - settle) > rarer * (t27["simulated_time"] - settle) * 0.5
     # max_time caps every target.

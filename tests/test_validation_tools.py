@@ -232,6 +232,13 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
     assert d["realizations"] == 2
     per_grain = lambda x: x["grain_steps"] / x["grains_discharged"]  # noqa: E731
     assert rows[1]["steps_per_grain_ratio"] == pytest.approx(per_grain(d) / per_grain(r))
+    at_31 = wide["outlet_width"].values == 0.031
+    assert d["grain_steps"] == pytest.approx(float(wide["grain_steps"].values[at_31].sum()
+                                                   + wide["settle_grain_steps"].values[at_31].sum()))
+    assert rows[0]["discharge"]["n_jams"] == int(discharges["n_jams"].values[at(discharges)].sum())
+    # Two discharge campaigns at one D: refused, not silently the first.
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "r"), "--against", str(tmp_path / "w"), str(tmp_path / "w")])
 
 
 def test_settle_study_reports_each_packing_and_refused_steps(capsys):
