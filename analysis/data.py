@@ -187,6 +187,13 @@ its points are put on one curve too, so compare discharges of one length there. 
 still show them."""
 
 
+def curve_parameters(pts: xr.Dataset, along: str = "outlet_width") -> list[str]:
+    """The grid parameters that tell one curve against ``along`` from another: all but
+    ``along`` and the :data:`RUN_LENGTH_PARAMETERS`."""
+    return [n for n in grid_parameters_of_points(pts)
+            if n != along and n not in RUN_LENGTH_PARAMETERS]
+
+
 def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarray]:
     """Positions on ``point`` grouped by every grid parameter except ``along`` and the
     :data:`RUN_LENGTH_PARAMETERS`.
@@ -195,8 +202,7 @@ def group_points(pts: xr.Dataset, along: str = "outlet_width") -> list[np.ndarra
     wall angle (and one restitution, friction, ... when those vary too). Within a group the
     positions are sorted by ``along``.
     """
-    others = [n for n in grid_parameters_of_points(pts)
-              if n != along and n not in RUN_LENGTH_PARAMETERS]
+    others = curve_parameters(pts, along)
     positions = np.arange(pts.sizes["point"])
     if not others:
         groups = [positions]
@@ -218,8 +224,7 @@ def curve_coordinates(pts: xr.Dataset, groups, along: str = "outlet_width") -> d
     (equal on the curve)."""
     first = np.array([g[0] for g in groups])
     return {name: ("curve", pts[name].values[first], dict(pts[name].attrs))
-            for name in grid_parameters_of_points(pts)
-            if name != along and name not in RUN_LENGTH_PARAMETERS}
+            for name in curve_parameters(pts, along)}
 
 
 def describe_point(pts: xr.Dataset, i: int) -> str:

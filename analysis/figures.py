@@ -35,8 +35,7 @@ def save(fig: Figure, directory: Path, name: str) -> list[Path]:
 def _curve_label(pts: xr.Dataset, members) -> str:
     """What a curve's points share: every grid parameter but D and how long each ran (which may
     differ along a curve, :data:`analysis.data.RUN_LENGTH_PARAMETERS`)."""
-    names = [name for name in data.grid_parameters_of_points(pts)
-             if name != "outlet_width" and name not in data.RUN_LENGTH_PARAMETERS]
+    names = data.curve_parameters(pts)
     return data.value_label(names, [pts[name].values[members[0]] for name in names])
 
 

@@ -78,9 +78,8 @@ def expected_jam_campaign(grid: Grid, estimates: dict[int, dict[str, float]], ra
     (:func:`campaign.adaptive.simulate` on ``ranks`` ranks) with every realization bringing the
     jams the cost model's jam law expects (:func:`kernel.cost.jam_probability` times its
     estimated grains discharged; the running total of jams follows the expectation) at its
-    estimated cost. Returns (table rows, wall time s, core-seconds), or None for a target on other
-    statistics
-    (a flux's scatter has no prior)."""
+    estimated cost. Returns (table rows, wall time s, core-seconds), or None for a target on
+    other statistics (a flux's scatter has no prior)."""
     from analysis import precision
     from campaign.adaptive import Allocator, Outcome, simulate
     from kernel import Scene
