@@ -218,7 +218,8 @@ def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
     ``rim_angle`` is left out where it builds nothing (no rim, or walls no steeper than it), so
     that the tasks of campaigns begun before the rim could bend keep their ids where their
     walls are the same. ``shake_stalls`` is left out at False, the monitor's behaviour before
-    the key existed, for the same reason."""
+    the key existed, for the same reason, and ``jam_check_time`` at 0 (the monitor's default
+    t_check)."""
     from kernel.scene import walls_bend_at_rim
 
     out = {k: v for k, v in scene.items() if k not in IDENTITY_EXCLUDED}
@@ -227,6 +228,8 @@ def identity_scene(scene: Mapping[str, Any]) -> dict[str, Any]:
         del out["rim_angle"]
     if not out.get("shake_stalls", True):  # the monitor's behaviour before the key existed
         del out["shake_stalls"]
+    if out.get("jam_check_time", 1.0) == 0.0:  # the default t_check, before the key existed
+        del out["jam_check_time"]
     return out
 
 

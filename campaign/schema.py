@@ -270,6 +270,8 @@ SCENE_PARAMETERS: dict[str, tuple[str | None, str]] = {
     "settle_speed": ("m s-1", "speed below which the packing counts as settled"),
     "max_settle_time": ("s", "longest allowed settling"),
     "jam_detection": ("1", "jams monitored (1) or not (0)"),
+    "jam_check_time": ("s", "time without a falling grain in the monitor region that counts as "
+                            "a jam (0: 2 sqrt(d_l/g))"),
     "shaking": ("1", "hopper shaken to unjam (1) or not (0)"),
     "shake_amplitude": ("m", "shake amplitude"),
     "shake_period": ("s", "shake period"),

@@ -26,7 +26,7 @@ to the compiled kernels' source invalidates them by itself: the key includes its
 POST_OPENING = frozenset({
     "max_time", "jam_detection", "shaking", "shake_period", "shake_direction", "shake_profile",
     "max_shakes", "sample_interval", "fields", "field_window", "field_cell_size", "restitution",
-    "wall_restitution", "recirculate", "target_jams", "target_grains"})
+    "wall_restitution", "recirculate", "target_jams", "target_grains", "jam_check_time"})
 """Scene parameters that only act after the outlet opens: they do not change a settled
 packing."""
 

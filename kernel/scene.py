@@ -223,6 +223,12 @@ class Scene:
     """Settling that has not met settle_speed after this long is an error, s."""
     jam_detection: bool = True
     """Monitor the region below the outlet for jams."""
+    jam_check_time: float = 0.0
+    """How long no grain may fall through the monitor region before the flow counts as jammed
+    (and after a shake, how long the monitor waits for the flow to restart), s; 0: t_check =
+    2 √(d_l/g), the time a grain dropped from rest at the outlet takes to cross the region
+    (:attr:`check_time`; docs/model.md, "Jams and shakes"). The paper gives no value, only "an
+    error of the order of 0.1 s" in its survival times."""
     shaking: bool = True
     """Shake the hopper to unjam; without it the first jam ends the run ("jammed")."""
     shake_amplitude: float = 0.005
@@ -344,15 +350,17 @@ class Scene:
 
     @property
     def check_time(self) -> float:
-        """t_check = 2 √(d_l/g): no grain falling through the monitor region for this long is a
-        jam, s."""
+        """t_check: no grain falling through the monitor region for this long is a jam, s;
+        ``jam_check_time`` if set, else 2 √(d_l/g)."""
+        if self.jam_check_time > 0.0:
+            return self.jam_check_time
         return 2.0 * math.sqrt(self.large_diameter / GRAVITY)
 
     @property
     def monitor_fall_speed(self) -> float:
         """A grain in the monitor region counts as flow only while it falls faster than this,
-        m/s: 0.1 √(g d_l) = g t_check/20, the speed a grain dropped from rest has after
-        t_check/20 (having fallen d_l/200). A grain wedged in the opening with its centre below
+        m/s: 0.1 √(g d_l) = g t_check/20 at the default t_check, the speed a grain dropped from
+        rest has after t_check/20 (having fallen d_l/200). A grain wedged in the opening with its centre below
         the rims' centre line is in the region but at rest, and is no flow; a grain creeping
         down slower than this would take more than 10 t_check to cross the region
         (docs/model.md, "Jams and shakes")."""
@@ -570,6 +578,8 @@ def _validate(s: Scene) -> None:
              f"must be one of {', '.join(map(repr, SHAKE_PROFILES))}, got {s.shake_profile!r}")
     _require(s.shake_amplitude >= 0.0, "shake_amplitude",
              f"must be >= 0, got {s.shake_amplitude!r}")
+    _require(s.jam_check_time >= 0.0, "jam_check_time",
+             f"must be >= 0 (0: 2 sqrt(d_l/g)), got {s.jam_check_time!r}")
     _require(s.max_shakes >= 1, "max_shakes", f"must be at least 1, got {s.max_shakes!r}")
     for key in ("target_jams", "target_grains"):
         _require(0 <= getattr(s, key) < 2**62, key,

@@ -214,6 +214,16 @@ def jamming_run():
     return scene, Realization(scene, 4).run(0.5)
 
 
+def test_the_jam_check_time_is_the_monitors_wait():
+    """jam_check_time sets how long the region stays without a falling grain before a jam is
+    detected (the default t_check = 2 sqrt(d_l/g) = 0.056 s here)."""
+    scene = Scene(**{**SMALL, "outlet_width": 0.021, "jam_check_time": 0.1, "shaking": False})
+    assert scene.check_time == 0.1 != Scene(**SMALL).check_time
+    r = Realization(scene, 4).run(0.5)
+    assert r.status == "jammed" and r.n_jams == 1
+    assert r.detection_time[0] - r.jam_time[0] == pytest.approx(0.1, abs=2 * scene.time_step)
+
+
 def test_small_hopper_jams_resumes_after_shakes_and_empties(jamming_run):
     scene, r = jamming_run
     assert r.status == "empty"

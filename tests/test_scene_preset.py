@@ -152,8 +152,10 @@ def test_task_identity_leaves_the_preset_out():
     assert identity["scene"]["integrator"] == "verlet"
     assert identity["scene"]["steps_per_collision"] == 20.0
     plain = parse_grid(grid_text(), "g.toml").tasks()[0]
-    # shake_stalls is left out at False too (identity_scene: ids from before the key existed).
-    before = {k: v for k, v in plain.scene_dict.items() if k not in ("preset", "shake_stalls")}
+    # shake_stalls at False and jam_check_time at 0 are left out too (identity_scene: ids from
+    # before the keys existed).
+    before = {k: v for k, v in plain.scene_dict.items()
+              if k not in ("preset", "shake_stalls", "jam_check_time")}
     assert json.loads(plain.identity())["scene"] == before == identity_scene(plain.scene_dict)
 
 
