@@ -251,3 +251,41 @@ def test_settle_study_reports_each_packing_and_refused_steps(capsys):
     assert "1/1 settled" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--sizes", "many"])
+
+
+def test_screen_compares_every_point_with_the_reference(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from analysis import synthetic
+    from analysis.glm import rate_ratio
+    from bench.screen import main
+
+    ds = synthetic.make_campaign(outlet_widths=(0.027,), wall_angles=(45.0,), n_realizations=3,
+                                 n_grains=8750, extra_axes={"shake_amplitude": [0.005, 0.0075]},
+                                 seed=8)
+    ds.to_netcdf(tmp_path / "campaign.nc")
+    assert main([str(tmp_path), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["point"] for r in rows] == [0, 1]
+    ref, other = rows
+    assert "rate_ratio" not in ref
+    for r in rows:
+        tasks = ds["point"].values == r["point"]
+        assert r["n_jams"] == int(ds["n_jams"].values[tasks].sum())
+        assert r["exposure"] == pytest.approx(float(ds["grains_exited"].values[tasks].sum()))
+        assert r["rate_low"] < r["rate"] < r["rate_high"]
+        jams = np.isin(ds["jam_task"].values, np.flatnonzero(tasks))
+        assert r["shakes_mean"] == pytest.approx(ds["shakes"].values[jams].mean())
+    expected = rate_ratio(other["n_jams"], other["exposure"], ref["n_jams"], ref["exposure"])
+    assert other["rate_ratio"]["ratio"] == pytest.approx(expected[0])
+    assert other["rate_ratio"]["pvalue"] == pytest.approx(expected[3])
+    assert other["flux_ratio"] == pytest.approx(other["mass_flux"] / ref["mass_flux"])
+    # Seconds of flow as the exposure; the readable table names the reference.
+    assert main([str(tmp_path), "--exposure", "flow", "--reference", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "per s of flow" in out and "reference" in out
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--reference", "5"])
+    assert "--reference 5: no such point" in capsys.readouterr().err
