@@ -2,6 +2,7 @@
 
     python -m bench.kernel_ab --a main --b HEAD               # 7 rounds of 5,000 steps
     python -m bench.kernel_ab --a main --b HEAD --bits-only   # bit-identity check only
+    python -m bench.kernel_ab --a main --b HEAD --compile     # cold compile times, A B A B …
 
 Each revision is exported (``git archive``) to ``<work>/<sha>/`` with its own Numba cache, kept
 between calls so that a second comparison loads its kernels from the cache. One worker process
@@ -18,6 +19,11 @@ with the fields buffers allocated, so the fields variant runs on the same state.
 Before timing, both workers run every variant of :data:`VARIANTS` for 1,500 steps in three
 ``advance`` calls from that state and hash every array of the state; the table says, variant
 by variant, whether B left the state bit for bit as A did (and which arrays differ when not).
+
+``--compile`` times instead, round by round, a cold start of each revision: a fresh process
+with an empty Numba cache from import to its first step (``bench.speed``'s probe, the one
+``campaign bench --compile`` runs), A then B, as wall time and as the CPU time of the process;
+the ratio of B to A is the median of the rounds' ratios, with its min–max.
 
 The workers' code (:data:`WORKER`) is passed to ``python -c`` rather than imported from the
 exports, so any revision with ``kernel.state.load`` and ``kernel.engine.advance`` can be
@@ -180,6 +186,40 @@ def speedup(windows_a: list[dict], windows_b: list[dict]) -> dict:
             "ns_a": float(np.median(ns_a)), "ns_b": float(np.median(ns_b))}
 
 
+def cold_compile(export_dir: Path) -> dict:
+    """Wall and CPU seconds of a fresh process of the revision in ``export_dir`` from import to
+    its first step, with an empty Numba cache (everything compiled)."""
+    import resource
+    import tempfile
+    import time
+
+    from bench.speed import _COMPILE_PROBE
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "PYTHONPATH": str(export_dir), "NUMBA_CACHE_DIR": cache}
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", _COMPILE_PROBE], cwd=export_dir, env=env,
+                       check=True, capture_output=True)
+        wall = time.perf_counter() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall": wall, "cpu": cpu}
+
+
+def compile_ratio(rounds_a: list[dict], rounds_b: list[dict]) -> dict:
+    """B's cold compile over A's, round by round (CPU time): the median and its min–max, and
+    each side's median wall and CPU seconds."""
+    if len(rounds_a) != len(rounds_b) or not rounds_a:
+        raise ValueError("need the same, non-zero number of rounds on both sides")
+    ratios = [b["cpu"] / a["cpu"] for a, b in zip(rounds_a, rounds_b)]
+    med = lambda side, key: float(np.median([r[key] for r in side]))  # noqa: E731
+    return {"compile_ratio": float(np.median(ratios)), "compile_ratio_min": min(ratios),
+            "compile_ratio_max": max(ratios), "ratios": ratios,
+            "cpu_a": med(rounds_a, "cpu"), "cpu_b": med(rounds_b, "cpu"),
+            "wall_a": med(rounds_a, "wall"), "wall_b": med(rounds_b, "wall")}
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m bench.kernel_ab",
                                      description=__doc__.split("\n")[0])
@@ -197,6 +237,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--bits-only", action="store_true",
                         help="only check bit-identity of the variants, no timing")
+    parser.add_argument("--compile", action="store_true",
+                        help="time cold compiles (empty Numba cache, import to first step) "
+                             "instead of steps, A B A B ... for --rounds rounds")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
     args = parser.parse_args(argv)
     try:
@@ -214,6 +257,8 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     dir_a = export(args.repo, args.sha_a, args.work)
     dir_b = export(args.repo, args.sha_b, args.work)
+    if args.compile:
+        return _compare_compiles(args, dir_a, dir_b)
     state = args.work / f"state-{args.sha_a[:12]}-seed{args.seed}.h5"
     a, b = Worker(dir_a), Worker(dir_b)
     out = {"a": args.sha_a, "b": args.sha_b, "state": str(state)}
@@ -254,6 +299,25 @@ def main(argv=None) -> int:
         b.close()
     if args.json:
         print(json.dumps(out))
+    return 0
+
+
+def _compare_compiles(args, dir_a: Path, dir_b: Path) -> int:
+    rounds_a, rounds_b = [], []
+    for r in range(args.rounds):
+        rounds_a.append(cold_compile(dir_a))
+        rounds_b.append(cold_compile(dir_b))
+        a, b = rounds_a[-1], rounds_b[-1]
+        print(f"round {r + 1}: A {a['cpu']:.1f} s CPU ({a['wall']:.1f} s wall), B {b['cpu']:.1f}"
+              f" s CPU ({b['wall']:.1f} s wall), B/A {b['cpu'] / a['cpu']:.3f}", flush=True)
+    s = compile_ratio(rounds_a, rounds_b)
+    print(f"cold compile, B over A: {s['compile_ratio']:.3f} (min–max "
+          f"{s['compile_ratio_min']:.3f}–{s['compile_ratio_max']:.3f}) in {args.rounds} rounds; "
+          f"A {s['cpu_a']:.1f} s CPU ({s['wall_a']:.1f} s wall), B {s['cpu_b']:.1f} s CPU "
+          f"({s['wall_b']:.1f} s wall), medians")
+    if args.json:
+        print(json.dumps({"a": args.sha_a, "b": args.sha_b, **s, "rounds_a": rounds_a,
+                          "rounds_b": rounds_b}))
     return 0
 
 

@@ -378,12 +378,22 @@ _COMPILE_PROBE = (
 
 def bench_compile(args) -> dict:
     """Seconds from import to the first step in a fresh process: with an empty Numba cache
-    (compiling) and then with the cache it left (loading)."""
+    (compiling) and then with the cache it left (loading); wall time, and the CPU time of the
+    process, which a busy machine stretches less."""
+    import resource
+
+    def probe(env) -> tuple[float, float]:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall = float(subprocess.check_output([sys.executable, "-c", _COMPILE_PROBE], env=env))
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        cold = float(subprocess.check_output([sys.executable, "-c", _COMPILE_PROBE], env=env))
-        warm = float(subprocess.check_output([sys.executable, "-c", _COMPILE_PROBE], env=env))
-    return {"compile": {"cold_seconds": cold, "cached_seconds": warm}}
+        cold, cold_cpu = probe(env)
+        warm, warm_cpu = probe(env)
+    return {"compile": {"cold_seconds": cold, "cached_seconds": warm,
+                        "cold_cpu_seconds": cold_cpu, "cached_cpu_seconds": warm_cpu}}
 
 
 ROBUST_PAIRS = "a median of fewer interleaved pairs is not robust on a shared machine"
@@ -442,8 +452,9 @@ def main(argv=None) -> int:
     elif args.compile:
         out = bench_compile(args)
         c = out["compile"]
-        lines = [f"first step in a fresh process: {c['cold_seconds']:.1f} s compiling, "
-                 f"{c['cached_seconds']:.2f} s from the Numba cache"]
+        lines = [f"first step in a fresh process: {c['cold_seconds']:.1f} s compiling "
+                 f"({c['cold_cpu_seconds']:.1f} s CPU), {c['cached_seconds']:.2f} s from the "
+                 f"Numba cache ({c['cached_cpu_seconds']:.2f} s CPU)"]
     else:
         out = bench_default(args)
         lines = _default_lines(out)

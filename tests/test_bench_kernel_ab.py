@@ -50,3 +50,15 @@ def test_variants_name_real_layout_slots():
                 assert isinstance(getattr(L, key), int)
                 if isinstance(value, str):
                     getattr(L, value)
+
+
+def test_compile_ratio_is_the_median_of_the_rounds_cpu_ratios():
+    a = [{"cpu": 30.0, "wall": 31.0}, {"cpu": 40.0, "wall": 45.0}, {"cpu": 36.0, "wall": 36.5}]
+    b = [{"cpu": 15.0, "wall": 16.0}, {"cpu": 30.0, "wall": 30.0}, {"cpu": 18.0, "wall": 19.0}]
+    s = kernel_ab.compile_ratio(a, b)
+    assert s["ratios"] == [0.5, 0.75, 0.5]
+    assert (s["compile_ratio"], s["compile_ratio_min"], s["compile_ratio_max"]) == (0.5, 0.5, 0.75)
+    assert (s["cpu_a"], s["cpu_b"], s["wall_b"]) == (36.0, 18.0, 19.0)
+    with pytest.raises(ValueError):
+        kernel_ab.compile_ratio(a, b[:1])
+    assert kernel_ab.parse_args(["--a", "HEAD", "--b", "HEAD", "--compile"]).compile
