@@ -3,7 +3,8 @@ jam rate, the mass flux and what each jam's shakes did (issue 22, item 2).
 
     python -m bench.screen runs/shake-study [--reference 0] [--exposure grains] [--json]
 
-Per point (its grid parameters as the label):
+Per point (labelled by what differs from the reference; the reference by all its grid
+parameters):
 
 - realizations finished and failed (a failed one is left out of every figure and named);
 - jams, and the exposure they are counted over: grains discharged (``--exposure grains``, the
@@ -13,8 +14,9 @@ Per point (its grid parameters as the label):
   with the exact conditional interval and the two-sided test of equal rates
   (:func:`analysis.glm.rate_ratio`);
 - the mass flux (mean over realizations) and its ratio to the reference's;
-- the shakes the jams took: mean, the share cleared by one shake, the most, and the runs that
-  ended ``unjammable``.
+- the shakes the jams took (the jams that were shaken: a run that ends at its jam target stops
+  before the last jam's shake): mean, the share cleared by one shake, the most, and the runs
+  that ended ``unjammable``.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ def point_rows(ds, exposure: str = "grains") -> list[dict]:
                         - np.nansum(ds["shaking_time"].values[tasks]))
         exposed = grains if exposure == "grains" else flowing
         shakes = shakes_all[data.jams_of_tasks(ds, tasks)] if tasks.size else shakes_all[:0]
+        # A run that ends at its jam target stops at that jam's detection, before a shake.
+        shakes = shakes[shakes > 0]
         low, high = (garwood_interval(jams, exposed)[1:] if exposed > 0
                      else (math.nan, math.nan))
         rows.append({
@@ -87,6 +91,9 @@ def compare(rows: list[dict], reference: int) -> list[dict]:
     out = []
     for r in rows:
         row = dict(r)
+        changed = {k: v for k, v in r["parameters"].items()
+                   if k != "point" and v != ref["parameters"].get(k)}
+        row["changed"] = changed
         if r["exposure"] > 0 and r["point"] != reference:
             ratio, low, high, p = rate_ratio(r["n_jams"], r["exposure"], ref["n_jams"],
                                              ref["exposure"])
@@ -114,9 +121,11 @@ def _print(rows: list[dict], reference: int, exposure: str) -> None:
         else:
             versus, p, fr = "-", "", ""
         failed = f"; {r['failed']} failed" if r["failed"] else ""
+        label = (r["label"] if r["point"] == reference
+                 else ", ".join(f"{k} = {v}" for k, v in r["changed"].items()) or r["label"])
         print(f"{r['point']:3d} {r['realizations']:4d} {r['n_jams']:5d} {rate:>26} {versus:>20}"
               f" {p:>6} {1000 * r['mass_flux']:8.2f} {fr:>6} {r['shakes_mean']:6.2f}"
-              f" {100 * r['one_shake_share']:6.0f}% {r['shakes_max']:4d}  {r['label']}{failed}")
+              f" {100 * r['one_shake_share']:6.0f}% {r['shakes_max']:4d}  {label}{failed}")
 
 
 def main(argv=None) -> int:

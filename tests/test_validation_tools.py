@@ -276,16 +276,17 @@ def test_screen_compares_every_point_with_the_reference(tmp_path, capsys):
         assert r["n_jams"] == int(ds["n_jams"].values[tasks].sum())
         assert r["exposure"] == pytest.approx(float(ds["grains_exited"].values[tasks].sum()))
         assert r["rate_low"] < r["rate"] < r["rate_high"]
-        jams = np.isin(ds["jam_task"].values, np.flatnonzero(tasks))
-        assert r["shakes_mean"] == pytest.approx(ds["shakes"].values[jams].mean())
+        shakes = ds["shakes"].values[np.isin(ds["jam_task"].values, np.flatnonzero(tasks))]
+        assert r["shakes_mean"] == pytest.approx(shakes[shakes > 0].mean())
     expected = rate_ratio(other["n_jams"], other["exposure"], ref["n_jams"], ref["exposure"])
     assert other["rate_ratio"]["ratio"] == pytest.approx(expected[0])
     assert other["rate_ratio"]["pvalue"] == pytest.approx(expected[3])
     assert other["flux_ratio"] == pytest.approx(other["mass_flux"] / ref["mass_flux"])
+    assert other["changed"] == {"shake_amplitude": 0.0075}
     # Seconds of flow as the exposure; the readable table names the reference.
     assert main([str(tmp_path), "--exposure", "flow", "--reference", "1"]) == 0
     out = capsys.readouterr().out
-    assert "per s of flow" in out and "reference" in out
+    assert "per s of flow" in out and "reference" in out and "shake_amplitude = 0.005" in out
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--reference", "5"])
     assert "--reference 5: no such point" in capsys.readouterr().err
