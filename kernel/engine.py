@@ -390,24 +390,47 @@ def _fields(grains, rows, normal_load, field_acc, n, step_constants):
                               fnx, fny)
 
 
-@njit(cache=True, error_model="numpy")
 def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop):
     """Run steps until ``ist[S_STEP] == step_stop`` or the run ends. Returns a status code.
 
     The steps integrate struct-of-arrays copies of the grains' derivatives
     (:mod:`kernel.integrators`), made here and copied back on every return, so that the state
-    (and a checkpoint of it) keeps its one layout."""
+    (and a checkpoint of it) keeps its one layout. The integrator picks the compiled copy: a
+    scene compiles only its own integrator's loops (each vectorized corrector costs seconds of
+    LLVM; BENCHMARKS.md, "Numba compile time")."""
+    run = _advance_gear if iprm[L.I_INTEGRATOR] == L.GEAR4 else _advance_verlet
+    return run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop)
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_gear(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                  step_stop):
+    """:func:`advance` with the Gear predictor–corrector."""
     x, phi, alive = grains[0], grains[1], grains[8]
     rows = new_rows(x, phi, ist[L.S_N])
     status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                  step_stop, rows)
+                  step_stop, rows, True)
     store_rows(rows, alive, x, phi, ist[L.S_N])
     return status
 
 
 @njit(cache=True, error_model="numpy")
-def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop, rows):
-    """The steps of :func:`advance`, on the rows ``rows``."""
+def _advance_verlet(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                    step_stop):
+    """:func:`advance` with velocity Verlet."""
+    x, phi, alive = grains[0], grains[1], grains[8]
+    rows = new_rows(x, phi, ist[L.S_N])
+    status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                  step_stop, rows, False)
+    store_rows(rows, alive, x, phi, ist[L.S_N])
+    return status
+
+
+@njit(cache=True, inline="always")
+def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop, rows,
+         gear):
+    """The steps of :func:`advance`, on the rows ``rows``, with Gear if ``gear`` (a constant of
+    each copy, so the other integrator's branches are pruned before typing)."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     force, torque, normal_load = scratch
     jam_f, jam_i, shake_log, samples, exit_time = logs
@@ -416,7 +439,6 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
     inv_dt = 1.0 / dt
     half_dt2 = 0.5 * dt * dt
     gravity = prm[L.P_GRAVITY]
-    gear = iprm[L.I_INTEGRATOR] == L.GEAR4
     lid = iprm[L.I_LID] == 1
     monitor = iprm[L.I_JAM] == 1 and not lid
     recirculate = iprm[L.I_RECIRCULATE] == 1 and not lid
