@@ -5,10 +5,11 @@ contact law in :mod:`kernel.contacts`, the lists in :mod:`kernel.neighbours`, th
 :mod:`kernel.walls`, the jam monitor and field accumulation in :mod:`kernel.monitor`, the
 integrators in :mod:`kernel.integrators`.
 
-One module-level kernel serves every scene: the integrator, friction, springs, jam monitor,
-shaking and fields are integer flags in ``iprm`` (STYLE.md: flags load from the cache in
-milliseconds where closures or jitted-function arguments recompiled in every process). Work a
-scene does not need is skipped and its arrays are allocated with length 0.
+Two module-level kernels serve every scene, one per integrator (a scene compiles only its
+own: each copy of the vectorized corrector costs seconds of LLVM); friction, springs, jam
+monitor, recirculation, shaking and fields are integer flags in ``iprm`` (STYLE.md: flags load
+from the cache in milliseconds where closures or jitted-function arguments recompiled in every
+process). Work a scene does not need is skipped and its arrays are allocated with length 0.
 
 The kernel never raises: it returns a status code (``kernel.layout``), and the Python side turns
 finished states into a result and errors into :class:`kernel.realization.KernelError`. Every
