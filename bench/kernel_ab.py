@@ -189,21 +189,13 @@ def speedup(windows_a: list[dict], windows_b: list[dict]) -> dict:
 def cold_compile(export_dir: Path) -> dict:
     """Wall and CPU seconds of a fresh process of the revision in ``export_dir`` from import to
     its first step, with an empty Numba cache (everything compiled)."""
-    import resource
     import tempfile
-    import time
 
-    from bench.speed import _COMPILE_PROBE
+    from bench.speed import time_probe
 
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "PYTHONPATH": str(export_dir), "NUMBA_CACHE_DIR": cache}
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-c", _COMPILE_PROBE], cwd=export_dir, env=env,
-                       check=True, capture_output=True)
-        wall = time.perf_counter() - start
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        wall, cpu = time_probe(env, cwd=export_dir)
     return {"wall": wall, "cpu": cpu}
 
 

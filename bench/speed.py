@@ -376,22 +376,27 @@ _COMPILE_PROBE = (
     "print(time.perf_counter()-t)")
 
 
+def time_probe(env: dict, cwd=None) -> tuple[float, float]:
+    """One fresh process running :data:`_COMPILE_PROBE` with environment ``env`` (its Numba
+    cache, its ``PYTHONPATH``): the seconds it reports from import to the first step, and the
+    CPU seconds (user + system) the process used."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = float(subprocess.check_output([sys.executable, "-c", _COMPILE_PROBE], env=env,
+                                         cwd=cwd))
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
 def bench_compile(args) -> dict:
     """Seconds from import to the first step in a fresh process: with an empty Numba cache
     (compiling) and then with the cache it left (loading); wall time, and the CPU time of the
     process, which a busy machine stretches less."""
-    import resource
-
-    def probe(env) -> tuple[float, float]:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        wall = float(subprocess.check_output([sys.executable, "-c", _COMPILE_PROBE], env=env))
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        cold, cold_cpu = probe(env)
-        warm, warm_cpu = probe(env)
+        cold, cold_cpu = time_probe(env)
+        warm, warm_cpu = time_probe(env)
     return {"compile": {"cold_seconds": cold, "cached_seconds": warm,
                         "cold_cpu_seconds": cold_cpu, "cached_cpu_seconds": warm_cpu}}
 

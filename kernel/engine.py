@@ -407,22 +407,26 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
 def _advance_gear(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
                   step_stop):
     """:func:`advance` with the Gear predictor–corrector."""
-    x, phi, alive = grains[0], grains[1], grains[8]
-    rows = new_rows(x, phi, ist[L.S_N])
-    status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                  step_stop, rows, True)
-    store_rows(rows, alive, x, phi, ist[L.S_N])
-    return status
+    return _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs,
+                            ist, step_stop, True)
 
 
 @njit(cache=True, error_model="numpy")
 def _advance_verlet(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
                     step_stop):
     """:func:`advance` with velocity Verlet."""
+    return _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs,
+                            ist, step_stop, False)
+
+
+@njit(cache=True, inline="always")
+def _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                     step_stop, gear):
+    """The body of both entry points: the grains' rows made, stepped, copied back."""
     x, phi, alive = grains[0], grains[1], grains[8]
     rows = new_rows(x, phi, ist[L.S_N])
     status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                  step_stop, rows, False)
+                  step_stop, rows, gear)
     store_rows(rows, alive, x, phi, ist[L.S_N])
     return status
 

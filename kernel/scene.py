@@ -360,9 +360,9 @@ class Scene:
     def monitor_fall_speed(self) -> float:
         """A grain in the monitor region counts as flow only while it falls faster than this,
         m/s: 0.1 √(g d_l) = g t_check/20 at the default t_check, the speed a grain dropped from
-        rest has after t_check/20 (having fallen d_l/200). A grain wedged in the opening with its centre below
-        the rims' centre line is in the region but at rest, and is no flow; a grain creeping
-        down slower than this would take more than 10 t_check to cross the region
+        rest has after t_check/20 (having fallen d_l/200). A grain wedged in the opening with its
+        centre below the rims' centre line is in the region but at rest, and is no flow; a grain
+        creeping down slower than this would take more than 10 t_check to cross the region
         (docs/model.md, "Jams and shakes")."""
         return MONITOR_FALL_SPEED_FRACTION * math.sqrt(GRAVITY * self.large_diameter)
 
