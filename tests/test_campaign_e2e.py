@@ -106,6 +106,23 @@ def wait_for_tasks(output: Path, count: int, proc: subprocess.Popen, timeout: fl
     pytest.fail("no task finished in time")
 
 
+def packings(output: Path) -> list[Path]:
+    """The settled packings the campaign has written (one per task, kept)."""
+    return list(Path(str(output) + "-packings").glob("packing-*.h5"))
+
+
+def wait_for_packings(output: Path, count: int, proc: subprocess.Popen, timeout: float = 120):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the campaign ended before it could be interrupted:\n"
+                        f"{proc.stdout.read()}\n{proc.stderr.read()}")
+        if len(packings(output)) >= count:
+            return
+        time.sleep(0.05)
+    pytest.fail("no further task settled in time")
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> tuple[Path, Path]:
     """An uninterrupted run without mpiexec: (grid file, output directory)."""
@@ -246,6 +263,10 @@ def test_signal_checkpoints_then_rerun_resumes_identically(reference, tmp_path, 
     output = tmp_path / "out"
     proc = start(grid, output, 2)
     wait_for_tasks(output, 1, proc)
+    # Signal only once a task has settled after the first finished: that task has its whole
+    # flow (many chunks) ahead, so some rank is surely mid-run and must checkpoint, however
+    # busy the machine (a task caught in its last chunk just finishes).
+    wait_for_packings(output, len(packings(output)) + 1, proc)
     t0 = time.monotonic()
     if how.startswith("SIGTERM"):
         proc.send_signal(signal.SIGTERM)  # mpiexec forwards it to every rank
