@@ -23,6 +23,7 @@ import xarray as xr
 
 from campaign.dataset import RUN_DEPENDENT, VARIABLES
 from campaign.schema import status_names
+from campaign.store import Store
 
 pytestmark = pytest.mark.mpi
 
@@ -106,21 +107,29 @@ def wait_for_tasks(output: Path, count: int, proc: subprocess.Popen, timeout: fl
     pytest.fail("no task finished in time")
 
 
-def packings(output: Path) -> list[Path]:
-    """The settled packings the campaign has written (one per task, kept)."""
-    return list(Path(str(output) + "-packings").glob("packing-*.h5"))
+def finished_by(output: Path, rank: int) -> set[str]:
+    """Task files written by ``rank`` (each file records the rank that ran it)."""
+    store = Store(output)
+    found = set()
+    for path in (output / "tasks").glob("*.h5"):
+        task = store.load_task(path.stem)
+        if task is not None and task.meta.get("rank") == rank:
+            found.add(path.stem)
+    return found
 
 
-def wait_for_packings(output: Path, count: int, proc: subprocess.Popen, timeout: float = 120):
+def wait_for_a_task_of(output: Path, rank: int, proc: subprocess.Popen, seen: set[str],
+                       timeout: float = 120) -> None:
+    """Until ``rank`` has finished a task not in ``seen``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             pytest.fail(f"the campaign ended before it could be interrupted:\n"
                         f"{proc.stdout.read()}\n{proc.stderr.read()}")
-        if len(packings(output)) >= count:
+        if finished_by(output, rank) - seen:
             return
         time.sleep(0.05)
-    pytest.fail("no further task settled in time")
+    pytest.fail(f"rank {rank} finished no task in time")
 
 
 @pytest.fixture(scope="module")
@@ -261,23 +270,31 @@ def kill_all(launcher: subprocess.Popen) -> None:
 def test_signal_checkpoints_then_rerun_resumes_identically(reference, tmp_path, how):
     grid, ref = reference
     output = tmp_path / "out"
-    proc = start(grid, output, 2)
-    wait_for_tasks(output, 1, proc)
-    # Signal only once a task has settled after the first finished: that task has its whole
-    # flow (many chunks) ahead, so some rank is surely mid-run and must checkpoint, however
-    # busy the machine (a task caught in its last chunk just finishes).
-    wait_for_packings(output, len(packings(output)) + 1, proc)
-    t0 = time.monotonic()
-    if how.startswith("SIGTERM"):
-        proc.send_signal(signal.SIGTERM)  # mpiexec forwards it to every rank
-    else:  # a signal reaching one worker only: it tells rank 0, which stops everyone
-        os.kill(rank_pid(proc, 1), signal.SIGUSR1)
-    out, err = proc.communicate(timeout=60)
-    assert time.monotonic() - t0 < 30, "ranks did not exit promptly"
-    assert proc.returncode == 3, err
-    assert "checkpointing" in err
-    checkpoints = list((output / "checkpoints").glob("*.h5"))
-    assert checkpoints, "no checkpoint written on SIGTERM"
+    # Signal just after rank 1 has finished a task: rank 0, whose chunks are short (it
+    # services the others), is then mid-run and checkpoints. It may, rarely, be finishing its
+    # own task at that moment, with nothing left to checkpoint: then nothing was lost either,
+    # and the campaign is resumed and interrupted again, so that no timing of a busy machine
+    # fails the test.
+    for attempt in range(3):
+        seen = finished_by(output, 1)
+        proc = start(grid, output, 2)
+        wait_for_a_task_of(output, 1, proc, seen)
+        t0 = time.monotonic()
+        if how.startswith("SIGTERM"):
+            proc.send_signal(signal.SIGTERM)  # mpiexec forwards it to every rank
+        else:  # a signal reaching one worker only: it tells rank 0, which stops everyone
+            os.kill(rank_pid(proc, 1), signal.SIGUSR1)
+        out, err = proc.communicate(timeout=60)
+        assert time.monotonic() - t0 < 30, "ranks did not exit promptly"
+        assert proc.returncode == 3, err
+        assert "checkpointing" in err
+        history = json.loads((output / "history.json").read_text())
+        assert not [row for row in history["tasks"] if row["status"] == "running"], \
+            "a task was left running, neither finished nor checkpointed"
+        if list((output / "checkpoints").glob("*.h5")):
+            break
+    else:
+        pytest.fail("no checkpoint written in three interruptions")
     history = json.loads((output / "history.json").read_text())
     assert any(row["checkpointed"] for row in history["tasks"])
     status = subprocess.run([PYTHON, "-m", "campaign", "status", str(output)],
