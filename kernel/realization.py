@@ -22,6 +22,7 @@ import numpy as np
 from . import arches
 from . import layout as L
 from . import state as S
+from .geometry import WALL_MARGIN
 from .jitcache import load_kernels
 from .measurements import blocked_intervals, field_maps, packing_fraction, steady_mass_flux
 from .monitor import censor_final_flow
@@ -369,8 +370,10 @@ class Realization:
                 continue
             if status in L.ERRORS:
                 cause = L.ERRORS[status]
+                fix = self._shaken_out() if cause == "escape" else ""
                 raise KernelError(cause, f"{self._name()}: unstable ({cause}) at t = "
-                                  f"{self.time:.4g} s ({self.phase}); fix: {_FIXES[cause]}")
+                                  f"{self.time:.4g} s ({self.phase}); fix: "
+                                  f"{fix or _FIXES[cause]}")
             self._store_jam()
             if status == L.JAM_SEEN:
                 continue
@@ -390,6 +393,26 @@ class Realization:
     def _finish(self, status: str) -> None:
         self.status = status
         self.phase = "finished"
+
+    def _shaken_out(self) -> str:
+        """What to change when a shake has thrown a grain out over the side walls (they stand
+        only WALL_MARGIN large diameters above the fill), or "" if the escape was another."""
+        st, s = self.state, self.scene
+        prm, fs, ist = st["prm"], st["fs"], st["ist"]
+        if ist[L.S_N_SHAKES] == 0:  # nothing else throws grains upwards
+            return ""
+        alive = st["alive"] != 0
+        height = st["x"][alive, 0, 1] - fs[L.F_DISP_Y]
+        if not np.any(height > prm[L.P_TOP_Y]):
+            return ""
+        w = 2.0 * np.pi / s.shake_period
+        peak = s.shake_amplitude * w * w * (0.5 if s.shake_profile == "smooth" else 1.0)
+        return (f"a shake threw a grain out over the side walls (they stand {WALL_MARGIN:g} "
+                f"large diameters above the fill, and a grain 2 more above them is lost): the "
+                f"shake's peak acceleration is "
+                f"{peak / GRAVITY:.3g} g (shake_amplitude = {s.shake_amplitude:g} m, "
+                f"shake_period = {s.shake_period:g} s, shake_profile = {s.shake_profile!r}); "
+                f"lower shake_amplitude or lengthen shake_period")
 
     def _name(self) -> str:
         s = self.scene

@@ -457,3 +457,27 @@ def test_a_kernel_error_survives_the_trip_out_of_a_worker_process():
     err = pickle.loads(pickle.dumps(KernelError("settling", "the packing jitters")))
     assert isinstance(err, KernelError) and err.cause == "settling"
     assert str(err) == "the packing jitters"
+
+
+def test_a_shake_that_throws_grains_out_says_so():
+    """A violent shake (25 g) of a shallow fill throws grains over the side walls, which stand
+    only a few diameters above it: the error names the shake and what to change, not the
+    outlet or the time step (the default's hint for an escape)."""
+    scene = Scene(**{**SMALL, "outlet_width": 0.018, "shake_amplitude": 0.02,
+                     "shake_period": 0.04})
+    run = Realization(scene, 3, packing_cache=False)
+    with pytest.raises(KernelError) as info:
+        while not run.finished:
+            run.advance(1.0)
+    assert info.value.cause == "escape"
+    message = str(info.value)
+    assert "a shake threw a grain out" in message and "25.2 g" in message
+    assert "shake_amplitude = 0.02 m" in message and "steps_per_collision" not in message
+
+
+def test_an_escape_without_a_shake_keeps_the_generic_hint(flowing_checkpoint, tmp_path):
+    run = _edited(flowing_checkpoint, tmp_path, lambda x: x[0, 0].__setitem__(slice(None),
+                                                                          [0.3, 0.05]))
+    with pytest.raises(KernelError) as info:
+        run.advance(0.01)
+    assert "wall_particle_spacing" in str(info.value) and "shake" not in str(info.value)
