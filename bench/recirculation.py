@@ -3,10 +3,15 @@ discharged, mass flux, and core-seconds per observed jam, point by point, from f
 campaigns.
 
     python -m bench.recirculation runs/recirculation-check runs/recirculation-fill \\
-        --against runs/fidelity [runs/discharge-wide ...] [--json]
+        --against runs/fidelity [runs/discharge-wide ...] [--pool] [--json]
 
-Every point of the recirculating campaigns (``recirculate = true``) is compared with the
-discharge campaign's point at the same outlet width and wall angle:
+Every recirculating point (``recirculate = true``) of the campaigns is compared with the
+discharges' point at the same outlet width and wall angle (a campaign may hold both kinds:
+its recirculating points are taken from the campaigns, its discharges from ``--against``).
+With ``--pool`` the points of one kind at one outlet width, wall angle and fill, from several
+campaigns, are pooled into one (jams, grains and costs summed, the flux a realization-weighted
+mean; the survival tests, which need the intervals themselves, are left out); without it two
+discharge points at one width are refused, not one of them silently taken:
 
 - jams per grain discharged, the exact conditional rate-ratio interval and test
   (:func:`analysis.glm.rate_ratio`; exposures in grains discharged);
@@ -84,6 +89,46 @@ def _points(ds) -> list[dict]:
     return out
 
 
+SUMMED = ("realizations", "n_jams", "grains_discharged", "core_seconds", "simulated_seconds",
+          "grain_steps")
+
+
+def pool(points: list[dict]) -> list[dict]:
+    """The points of one kind at one (outlet width, wall angle, fill), from several campaigns,
+    pooled into one each: counts and costs summed, the mass flux the mean over all their
+    realizations (each point's mean weighted by its realizations, its standard error
+    combined likewise). Survival tests need the intervals themselves and are left out (NaN)."""
+    groups: dict[tuple, list[dict]] = {}
+    for pt in points:
+        key = (round(pt["outlet_width"], 6), round(pt["wall_angle"], 6), pt["n_grains"],
+               pt["recirculating"])
+        groups.setdefault(key, []).append(pt)
+    out = []
+    for members in groups.values():
+        if len(members) == 1:
+            out.append(members[0])
+            continue
+        row = dict(members[0])
+        for name in SUMMED:
+            row[name] = sum(m[name] for m in members)
+        weights = np.array([m["realizations"] for m in members], float) / row["realizations"]
+        row["mass_flux"] = float(np.dot(weights, [m["mass_flux"] for m in members]))
+        row["mass_flux_se"] = float(np.sqrt(np.dot(weights ** 2,
+                                                   [m["mass_flux_se"] ** 2 for m in members])))
+        jams, grains, core, steps = (row["n_jams"], row["grains_discharged"],
+                                     row["core_seconds"], row["grain_steps"])
+        row.update({
+            "point": -1, "pooled": len(members),
+            "jams_per_grain": jams / grains if grains else math.nan,
+            "core_seconds_per_jam": core / jams if jams else math.inf,
+            "core_seconds_per_grain": core / grains if grains else math.nan,
+            "grain_steps_per_jam": steps / jams if jams else math.inf,
+            "grain_steps_per_grain": steps / grains if grains else math.nan,
+            "exponential_p": math.nan, "trend_per_s": math.nan, "trend_p": math.nan})
+        out.append(row)
+    return out
+
+
 def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
     from analysis.glm import rate_ratio
 
@@ -95,7 +140,7 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
         if len(match) > 1:
             raise ValueError(f"--against: {len(match)} discharge campaigns have a point at "
                              f"D = {100 * r['outlet_width']:g} cm, θ = {r['wall_angle']:g}°; "
-                             "give one campaign per point")
+                             "give one campaign per point, or --pool")
         row = {"recirculating": r, "discharge": match[0] if match else None}
         if match:
             d = match[0]
@@ -148,8 +193,9 @@ def _print(rows: list[dict]) -> None:
         if d is not None:
             seen[(d["outlet_width"], d["wall_angle"])] = d
     for d in seen.values():
+        pooled = f" (pooled from {d['pooled']} campaigns)" if d.get("pooled") else ""
         print(f"discharges at D = {100 * d['outlet_width']:.2f} cm: {d['realizations']} "
-              f"realizations of {d['n_grains']} grains, {d['n_jams']} jams, "
+              f"realizations of {d['n_grains']} grains{pooled}, {d['n_jams']} jams, "
               f"{d['jams_per_grain']:.2e} per grain, flux {1000 * d['mass_flux']:.2f} ± "
               f"{1000 * d['mass_flux_se']:.2f} g/s, {d['core_seconds_per_jam']:.0f} core-s and "
               f"{d['grain_steps_per_jam'] / 1e9:.3f} x 10^9 grain-steps per jam")
@@ -163,6 +209,10 @@ def main(argv=None) -> int:
     p.add_argument("--against", required=True, nargs="+", metavar="DISCHARGES",
                    help="the discharge campaigns to compare with (a point is matched by outlet "
                         "width and wall angle)")
+    p.add_argument("--pool", action="store_true",
+                   help="pool the points of one kind at one outlet width, wall angle and fill "
+                        "across campaigns (without it, two discharge points at one width are "
+                        "refused)")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = p.parse_args(argv)
     try:
@@ -171,15 +221,18 @@ def main(argv=None) -> int:
     except (OSError, ValueError, KeyError) as exc:
         p.error(str(exc))
     for path, pts in against:
-        if any(d["recirculating"] for d in pts):
-            p.error(f"--against: {path} has a recirculating point; give campaigns of "
+        if all(d["recirculating"] for d in pts):
+            p.error(f"--against: {path} has no discharge point; give campaigns of "
                     "discharges (recirculate = false)")
     for path, pts in given:
-        if not all(r["recirculating"] for r in pts):
-            p.error(f"{path}: every CAMPAIGN must recirculate (recirculate = true)")
+        if not any(r["recirculating"] for r in pts):
+            p.error(f"{path}: no recirculating point (recirculate = true) to compare")
+    recirculating = [r for _, pts in given for r in pts if r["recirculating"]]
+    discharges = [d for _, pts in against for d in pts if not d["recirculating"]]
+    if args.pool:
+        recirculating, discharges = pool(recirculating), pool(discharges)
     try:
-        rows = compare([r for _, pts in given for r in pts],
-                       [d for _, pts in against for d in pts])
+        rows = compare(recirculating, discharges)
     except ValueError as exc:
         p.error(str(exc))
     if args.json:

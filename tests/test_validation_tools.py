@@ -236,9 +236,24 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
     assert d["grain_steps"] == pytest.approx(float(wide["grain_steps"].values[at_31].sum()
                                                    + wide["settle_grain_steps"].values[at_31].sum()))
     assert rows[0]["discharge"]["n_jams"] == int(discharges["n_jams"].values[at(discharges)].sum())
-    # Two discharge campaigns at one D: refused, not silently the first.
+    # Two discharge campaigns at one D: refused, not silently the first; pooled if asked.
     with pytest.raises(SystemExit):
-        main([str(tmp_path / "r"), "--against", str(tmp_path / "w"), str(tmp_path / "w")])
+        main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), str(tmp_path / "d")])
+    more = synthetic.make_campaign(outlet_widths=(0.027,), wall_angles=(45.0,),
+                                   n_realizations=2, n_grains=8750, seed=8)
+    (tmp_path / "m").mkdir()
+    more.to_netcdf(tmp_path / "m" / "campaign.nc")
+    assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), str(tmp_path / "m"),
+                 "--pool", "--json"]) == 0
+    pooled = json.loads(capsys.readouterr().out)[0]["discharge"]
+    at_27 = more["outlet_width"].values == 0.027
+    assert pooled["pooled"] == 2 and pooled["realizations"] == 4 + 2
+    assert pooled["n_jams"] == int(discharges["n_jams"].values[at(discharges)].sum()
+                                   + more["n_jams"].values[at_27].sum())
+    assert math.isnan(pooled["exponential_p"])  # the survival tests are not pooled
+    # A campaign with no point of the kind its side wants is refused.
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "r"), "--against", str(tmp_path / "r")])
 
 
 def test_settle_study_reports_each_packing_and_refused_steps(capsys):
