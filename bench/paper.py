@@ -181,16 +181,24 @@ def jam_statistics(runs: list[dict], outlet_width: float) -> dict:
 def runs_from_campaign(path: str | Path) -> dict[float, list[dict]]:
     """The finished realizations of a campaign (its directory or campaign.nc) at θ = 45°, per
     outlet width (m, rounded to 0.1 mm), as :func:`run_one` would have returned them: a
-    campaign run with ``mpirun`` compares with Tables 3 and 4 like the runs of this harness."""
+    campaign run with ``mpirun`` compares with Tables 3 and 4 like the runs of this harness.
+    Only the paper's discharges count: points of a recirculating hopper, or of another fill
+    than its 8,750 grains, are left out."""
     from analysis import data
 
     path = Path(path)
     ds = data.open_campaign(path / "campaign.nc" if path.is_dir() else path)
     angle = ds["wall_angle"].values if "wall_angle" in ds else np.full(ds.sizes["task"], np.nan)
     finished = data.finished_mask(ds).values
+    pts = data.points(ds)
+    discharge = np.zeros(ds.sizes["task"], bool)
+    for i, point in enumerate(pts["point"].values):
+        scene = data.scene_of_point(ds, pts, i)
+        if not scene.get("recirculate", False) and int(scene.get("n_grains", 8750)) == 8750:
+            discharge[ds["point"].values.astype(int) == int(point)] = True
     status = data.status_names(ds["status"])
     out: dict[float, list[dict]] = {}
-    for k in np.flatnonzero(finished & np.isclose(angle, 45.0)):
+    for k in np.flatnonzero(finished & discharge & np.isclose(angle, 45.0)):
         jams = data.jams_of_tasks(ds, np.array([k]))
         shakes = (np.flatnonzero(ds["shake_task"].values == k) if "shake_task" in ds
                   else np.zeros(0, int))
@@ -294,27 +302,33 @@ def main(argv=None) -> int:
     p.add_argument("--plot", metavar="FILE.png", help="published against measured empty times")
     p.add_argument("--replot", metavar="FILE.json",
                    help="redraw --plot from a --json output of an earlier run (no runs)")
-    p.add_argument("--campaign", metavar="DIR",
-                   help="compare a finished campaign's θ = 45° points with Tables 3 and 4 "
-                        "instead of running (the rows whose D it has)")
+    p.add_argument("--campaign", metavar="DIR", nargs="+",
+                   help="compare finished campaigns' θ = 45° discharges of 8,750 grains with "
+                        "Tables 3 and 4 instead of running (the rows whose D they have; the "
+                        "realizations of several campaigns at one D are pooled)")
     args = p.parse_args(argv)
     if args.campaign:
         if args.table != 4:
             p.error("--campaign compares with Tables 3 and 4: give --table 4")
-        try:
-            found = runs_from_campaign(args.campaign)
-        except (OSError, ValueError) as exc:
-            p.error(f"--campaign: {exc}")
+        found: dict[float, list[dict]] = {}
+        for path in args.campaign:
+            try:
+                for width, runs in runs_from_campaign(path).items():
+                    found.setdefault(width, []).extend(runs)
+            except (OSError, ValueError) as exc:
+                p.error(f"--campaign: {exc}")
         rows = [r for r in rows_of(4) if round(r["paper_outlet_width"], 4) in found]
+        names = ", ".join(args.campaign)
         if not rows:
-            p.error(f"--campaign: {args.campaign} has no finished θ = 45° realization at a "
-                    "width of Table 4")
+            p.error(f"--campaign: {names} has no finished θ = 45° discharge of 8,750 grains at "
+                    "a width of Table 4")
         table = [summarise(r, found[round(r["paper_outlet_width"], 4)]) for r in rows]
-        _print_tables(table, f"Table 4, campaign {args.campaign}")
+        _print_tables(table, f"Table 4, campaign {names}")
         if args.plot:
-            plot(table, 4, args.plot, f"Table 4: campaign {Path(args.campaign).name}")
+            plot(table, 4, args.plot,
+                 f"Table 4: campaign {', '.join(Path(c).name for c in args.campaign)}")
         if args.json:
-            print(json.dumps({"table": 4, "campaign": str(args.campaign), "rows": table}))
+            print(json.dumps({"table": 4, "campaign": args.campaign, "rows": table}))
         return 0
     if args.replot:
         if not args.plot:

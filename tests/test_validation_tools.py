@@ -184,6 +184,25 @@ def test_paper_comparison_reads_a_finished_campaign(tmp_path, capsys):
     assert "after shakes" in out
     with pytest.raises(SystemExit):
         main(["--campaign", str(tmp_path / "nowhere")])
+    # Two campaigns are pooled per D; a recirculating one, or another fill, adds nothing.
+    import json
+
+    other = synthetic.make_campaign(outlet_widths=(0.027,), wall_angles=(45.0,),
+                                    n_realizations=2, n_grains=8750, seed=6)
+    (tmp_path / "more").mkdir()
+    other.to_netcdf(tmp_path / "more" / "campaign.nc")
+    for name, changes in (("recirculating", {"recirculate": True}), ("short", {"n_grains": 1000})):
+        odd = synthetic.make_campaign(outlet_widths=(0.027,), wall_angles=(45.0,),
+                                      n_realizations=2, n_grains=8750, seed=7)
+        odd.attrs["scene_defaults"] = json.dumps({**json.loads(odd.attrs["scene_defaults"]),
+                                                  **changes})
+        (tmp_path / name).mkdir()
+        odd.to_netcdf(tmp_path / name / "campaign.nc")
+        assert runs_from_campaign(tmp_path / name) == {}
+    assert main(["--campaign", str(tmp_path), str(tmp_path / "more"),
+                 str(tmp_path / "recirculating"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]
+    assert len(rows[0]["runs"]) == 3 + 2  # 2.7 cm: three and two; the recirculating ones left out
 
 
 def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_path, capsys):
