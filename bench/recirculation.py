@@ -44,6 +44,28 @@ def _open(path: str):
     return data.open_campaign(p / "campaign.nc" if p.is_dir() else p)
 
 
+BAND_EDGES = (6000, 4000, 2000, 1000, 0)
+"""Grains left in the hopper that bound the bands a discharge's jams are counted in (below its
+fill): where in a discharge the jams fall, against a recirculating hopper's one fill."""
+
+
+def fill_bands(ds, tasks: np.ndarray, n_grains: int) -> dict:
+    """A discharge point's jams by the grains still in the hopper when each began: per band of
+    grains left (``BAND_EDGES`` below the fill), the jams and the grains discharged in it,
+    summed over the realizations (each passes through the bands from its fill to what it left
+    at its end)."""
+    from analysis import data
+
+    edges = [n_grains] + [e for e in BAND_EDGES if e < n_grains]
+    left_at_end = n_grains - ds["grains_exited"].values[tasks]
+    remaining = ds["jam_grains_remaining"].values[data.jams_of_tasks(ds, tasks)]
+    jams, grains = [], []
+    for hi, lo in zip(edges[:-1], edges[1:]):
+        jams.append(int(((remaining <= hi) & (remaining > lo)).sum()))
+        grains.append(float(np.clip(hi - np.maximum(lo, left_at_end), 0, None).sum()))
+    return {"edges": edges, "jams": jams, "grains": grains}
+
+
 def _points(ds) -> list[dict]:
     """Per grid point: scene, jams, grains, flux (mean, s.e.), cost, survival tests."""
     from analysis import data, flux, jamrate, survival
@@ -85,6 +107,8 @@ def _points(ds) -> list[dict]:
             "exponential_p": float(surv["gof_pvalue"].values[i]),
             "trend_per_s": float(rate["trend"].values[i]),
             "trend_p": float(rate["pvalue_trend"].values[i]),
+            "bands": None if recirculating else fill_bands(
+                ds, tasks, int(np.median(ds["n_grains"].values[tasks]))),
         })
     return out
 
@@ -117,6 +141,11 @@ def pool(points: list[dict]) -> list[dict]:
                                                    [m["mass_flux_se"] ** 2 for m in members])))
         jams, grains, core, steps = (row["n_jams"], row["grains_discharged"],
                                      row["core_seconds"], row["grain_steps"])
+        if row["bands"] is not None and all(m["bands"]["edges"] == row["bands"]["edges"]
+                                            for m in members):
+            row["bands"] = {"edges": row["bands"]["edges"],
+                            "jams": list(np.sum([m["bands"]["jams"] for m in members], 0)),
+                            "grains": list(np.sum([m["bands"]["grains"] for m in members], 0))}
         row.update({
             "point": -1, "pooled": len(members),
             "jams_per_grain": jams / grains if grains else math.nan,
@@ -199,6 +228,12 @@ def _print(rows: list[dict]) -> None:
               f"{d['jams_per_grain']:.2e} per grain, flux {1000 * d['mass_flux']:.2f} ± "
               f"{1000 * d['mass_flux_se']:.2f} g/s, {d['core_seconds_per_jam']:.0f} core-s and "
               f"{d['grain_steps_per_jam'] / 1e9:.3f} x 10^9 grain-steps per jam")
+        b = d.get("bands")
+        if b:
+            print("  jams per 1,000 grains by grains left: " + ", ".join(
+                f"{hi}-{lo}: {1000 * j / g:.2f} ({j})" if g else f"{hi}-{lo}: -"
+                for hi, lo, j, g in zip(b["edges"][:-1], b["edges"][1:], b["jams"],
+                                        b["grains"])))
 
 
 def main(argv=None) -> int:

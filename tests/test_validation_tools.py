@@ -234,6 +234,12 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
     assert first["jam_ratio"]["ratio"] == pytest.approx(expected)
     assert first["jam_ratio"]["low"] < expected < first["jam_ratio"]["high"]
     assert first["flux_ratio"]["ratio"] == pytest.approx(r["mass_flux"] / d["mass_flux"])
+    # The discharges' jams by the grains left: every jam in one band, every grain discharged in
+    # one; a recirculating point has no bands.
+    bands = d["bands"]
+    assert bands["edges"] == [8750, 6000, 4000, 2000, 1000, 0] and r["bands"] is None
+    assert sum(bands["jams"]) == d["n_jams"]
+    assert sum(bands["grains"]) == pytest.approx(d["grains_discharged"])
     # A discharge campaign given as the recirculating one is refused.
     with pytest.raises(SystemExit):
         main([str(tmp_path / "d"), "--against", str(tmp_path / "d")])
