@@ -76,6 +76,13 @@ def _order_key(value):
     return value ^ ((value >> 63) & 0x7FFFFFFFFFFFFFFF)
 
 
+@njit(cache=True, error_model="numpy")
+def _box_from_keys(key_lo_x, key_hi_x, key_lo_y, key_hi_y):
+    """The box (m) from the order keys of its bounds."""
+    return (_bits_float(_order_key(key_lo_x)), _bits_float(_order_key(key_hi_x)),
+            _bits_float(_order_key(key_lo_y)), _bits_float(_order_key(key_hi_y)))
+
+
 INF_KEY = 0x7FF0000000000000
 """The order key of +inf (−INF_KEY − 1 is −inf's): the bounds of an empty box."""
 
@@ -110,7 +117,7 @@ def _store_row_kinematics(rows, inv_dt, kin, i):
     kin[L.K_OMEGA, i] = ang[0, i] * inv_dt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt):
     """Kinematics rows of the live grains, just predicted, and the box of their displacements
     since the list build (lo_x, hi_x, lo_y, hi_y)."""
@@ -258,7 +265,7 @@ def _first_fault(alive, corrected, n, survey_constants):
     return L.RUNNING
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt, fs, ist):
     """Park the live grains among rows first..last that fell through the exit line (their
     derivatives, their rows and their kinematics), recording their exit time t (s)."""
@@ -376,7 +383,7 @@ def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, pr
             ist[L.S_NEED_REBUILD] = 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _fields(grains, rows, normal_load, field_acc, n, step_constants):
     """Add every live grain, in row order, to its field cell of the current window."""
     mass, alive = grains[3], grains[8]
@@ -550,10 +557,7 @@ def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, 
                 _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
                             disp_y, inv_dt, fs, ist)
         if fuse:
-            lo_x = _bits_float(_order_key(key_lo_x))
-            hi_x = _bits_float(_order_key(key_hi_x))
-            lo_y = _bits_float(_order_key(key_lo_y))
-            hi_y = _bits_float(_order_key(key_hi_y))
+            lo_x, hi_x, lo_y, hi_y = _box_from_keys(key_lo_x, key_hi_x, key_lo_y, key_hi_y)
             predicted = True
         if fields:
             _fields(grains, rows, normal_load, field_acc, n, (inv_dt, gravity, disp_x, disp_y,

@@ -52,7 +52,7 @@ def accumulate_fields(field_acc, qx, qy, vx, vy, load_over_weight, fx_lo, fy_lo,
         field_acc[c, 4] += load_over_weight
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def censor_final_flow(fs, monitor, t):
     """Record the censored final flowing interval of a run that ends (empties or hits its time
     limit) while flowing: the flow is known to have lasted until a grain last fell through the
