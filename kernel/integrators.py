@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
+from .jitcache import INNER
 
 GEAR_C0 = 19.0 / 90.0
 GEAR_C1 = 3.0 / 4.0
@@ -39,7 +40,7 @@ GEAR_C3 = 1.0 / 2.0
 GEAR_C4 = 1.0 / 12.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def new_rows(x, phi, n):
     """Struct-of-arrays copies ``(lin [10, cap], ang [4, cap], corrected [5, cap])`` of the
     derivatives of grains 0..n−1 (``corrected`` is filled by the run loop's correcting loop)."""
@@ -49,7 +50,7 @@ def new_rows(x, phi, n):
     return rows
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def load_rows(x, phi, rows, n):
     """Copy the derivatives of grains 0..n−1 into ``rows``."""
     lin, ang = rows[0], rows[1]
@@ -61,7 +62,7 @@ def load_rows(x, phi, rows, n):
             ang[k, i] = phi[i, k + 1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def store_rows(rows, alive, x, phi, n):
     """Copy the derivatives of the live grains among 0..n−1 back from ``rows``."""
     lin, ang = rows[0], rows[1]
@@ -83,7 +84,7 @@ def _taylor_axis(lin, d, i):
     lin[6 + d, i] = x3 + 4.0 * x4
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def gear_predict(rows, n):
     """Taylor-predict every grain one step ahead (Pascal's triangle on scaled derivatives)."""
     lin, ang = rows[0], rows[1]
@@ -157,7 +158,7 @@ def _verlet_predict_grain(lin, ang, i):
     ang[0, i] += 2.0 * ang[1, i] - ang[2, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def verlet_predict(rows, n):
     """Half kick with the old acceleration and drift; then x1 is set provisionally to
     Δt·[v(t) + Δt(3a(t) − a(t − Δt))/2], the velocity the damping and friction forces see.

@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
+from .jitcache import INNER
 
 
 @njit(cache=True, error_model="numpy")
@@ -37,7 +38,7 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
         fill[cell[w]] += 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _permute_rows(a, perm, n):
     """Rows 0..n−1 of ``a`` become its rows perm[0..n−1] (a contiguous array of any rank):
     one copy of the old rows, then a plain loop; fancy indexing of a multidimensional array
@@ -51,7 +52,7 @@ def _permute_rows(a, perm, n):
             rows[r, c] = old[source, c]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _find(start, partner, row, target):
     for k in range(start[row], start[row + 1]):
         if partner[k] == target:
