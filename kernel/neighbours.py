@@ -68,7 +68,7 @@ def _cell_of(x, y, x_lo, y_lo, inv_cell, ncx, ncy):
     return cx, cy
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", **INNER)
 def _sort_by_cell(x, alive, n_old, x_lo, y_lo, inv_cell, ncx, ncy):
     """Counting sort of the live grains by cell. Returns ``cell_start`` [n_cells + 1] (CSR of
     the sorted grains), ``perm`` (old row of each new row), ``new_of_old`` (new row of each old
@@ -96,7 +96,7 @@ def _sort_by_cell(x, alive, n_old, x_lo, y_lo, inv_cell, ncx, ncy):
     return cell_start, perm, new_of_old, cell_start[n_cells]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", **INNER)
 def _reorder_grains(grains, perm, n, n_old):
     """Move the live grains to their sorted rows 0..n−1 and mark the rest as gone."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
@@ -111,7 +111,7 @@ def _reorder_grains(grains, perm, n, n_old):
     alive[n:n_old] = 0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", **INNER)
 def _list_grain_pairs(x, radius, n, cell_start, pair_start, pair_j, skin, x_lo, y_lo, inv_cell,
                       ncx, ncy):
     """Grain–grain pairs within r_i + r_j + skin, j > i, into the CSR list. Returns the number
@@ -147,7 +147,7 @@ def _list_grain_pairs(x, radius, n, cell_start, pair_start, pair_j, skin, x_lo, 
     return n_pairs
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", **INNER)
 def _list_wall_pairs(x, radius, n, walls, wpair_start, wpair_j, skin, r_w, disp_x, disp_y,
                      x_lo, y_lo, inv_wcell, wncx, wncy):
     """Grain–wall pairs within r_i + r_w + skin, into the CSR list, searched in the hopper frame
@@ -185,7 +185,7 @@ def _list_wall_pairs(x, radius, n, walls, wpair_start, wpair_j, skin, r_w, disp_
     return n_wpairs
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", **INNER)
 def _carry_springs(old_start, old_partner, old_xi, new_of_old, n_old, start, partner, xi,
                    n_entries, between_grains):
     """Carry the tangential springs of the old list over to the new one by identity (the one
