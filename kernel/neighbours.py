@@ -39,11 +39,11 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
 
 
 @njit(cache=True, error_model="numpy", **INNER)
-def _permute_rows(a, perm, n):
-    """Rows 0..n−1 of ``a`` become its rows perm[0..n−1] (a contiguous array of any rank):
+def _permute_rows(rows, perm, n):
+    """Rows 0..n−1 of ``rows`` (a contiguous [rows, values] array: callers pass every grain
+    array as one, so that two types, not four, are compiled) become its rows perm[0..n−1]:
     one copy of the old rows, then a plain loop; fancy indexing of a multidimensional array
     took a quarter of a rebuild."""
-    rows = a.reshape(a.shape[0], -1)
     old = rows[: perm.shape[0]].copy()
     width = rows.shape[1]
     for r in range(n):
@@ -100,13 +100,10 @@ def _sort_by_cell(x, alive, n_old, x_lo, y_lo, inv_cell, ncx, ncy):
 def _reorder_grains(grains, perm, n, n_old):
     """Move the live grains to their sorted rows 0..n−1 and mark the rest as gone."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
-    _permute_rows(x, perm, n)
-    _permute_rows(phi, perm, n)
-    _permute_rows(radius, perm, n)
-    _permute_rows(mass, perm, n)
-    _permute_rows(inv_mass, perm, n)
-    _permute_rows(inv_inertia, perm, n)
-    _permute_rows(grain_id, perm, n)
+    for values in (x.reshape(x.shape[0], -1), phi, radius.reshape(-1, 1),
+                   mass.reshape(-1, 1), inv_mass.reshape(-1, 1), inv_inertia.reshape(-1, 1)):
+        _permute_rows(values, perm, n)
+    _permute_rows(grain_id.reshape(-1, 1), perm, n)
     alive[:n] = 1
     alive[n:n_old] = 0
 
