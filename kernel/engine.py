@@ -5,11 +5,13 @@ contact law in :mod:`kernel.contacts`, the lists in :mod:`kernel.neighbours`, th
 :mod:`kernel.walls`, the jam monitor and field accumulation in :mod:`kernel.monitor`, the
 integrators in :mod:`kernel.integrators`.
 
-Two module-level kernels serve every scene, one per integrator (a scene compiles only its
-own: each copy of the vectorized corrector costs seconds of LLVM); friction, springs, jam
-monitor, recirculation, shaking and fields are integer flags in ``iprm`` (STYLE.md: flags load
-from the cache in milliseconds where closures or jitted-function arguments recompiled in every
-process). Work a scene does not need is skipped and its arrays are allocated with length 0.
+Two kernels serve every scene, one per integrator (a scene compiles only its own: each copy
+of the vectorized corrector costs seconds of LLVM), made by one closure whose only captured
+value is that boolean (Numba caches such a closure, keyed by the value); friction, springs,
+jam monitor, recirculation, shaking and fields are integer flags in ``iprm`` (STYLE.md: flags
+load from the cache in milliseconds where closures over arrays or jitted-function arguments
+recompiled in every process). Work a scene does not need is skipped and its arrays are
+allocated with length 0.
 
 The kernel never raises: it returns a status code (``kernel.layout``), and the Python side turns
 finished states into a result and errors into :class:`kernel.realization.KernelError`. Every
@@ -338,10 +340,10 @@ falling onto the fill stacked into a column that rose out of a narrow hopper."""
 def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, prm, fs, ist):
     """Put the live grains among rows first..last that fell through the exit line back on the
     fill (a call, not inlined: it runs only when grains leave a recirculating hopper, and the
-    run loop compiles faster without its loops): at rest, at a random x across the hopper, just above the highest grain or wall
-    particle under it, provided that is no grain put back moments ago (a free place on the
-    surface), recording their exit time t (s). The lists are rebuilt before the next force
-    pass (the grains moved across the hopper)."""
+    run loop compiles faster without its loops): at rest, at a random x across the hopper,
+    just above the highest grain or wall particle under it, provided that is no grain put back
+    moments ago (a free place on the surface), recording their exit time t (s). The lists are
+    rebuilt before the next force pass (the grains moved across the hopper)."""
     corrected = rows[2]
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
     wall_base = walls[0]
@@ -407,198 +409,189 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     (and a checkpoint of it) keeps its one layout. The integrator picks the compiled copy: a
     scene compiles only its own integrator's loops (each vectorized corrector costs seconds of
     LLVM; BENCHMARKS.md, "Numba compile time")."""
-    run = _advance_gear if iprm[L.I_INTEGRATOR] == L.GEAR4 else _advance_verlet
-    return run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop)
-
-
-@njit(cache=True, error_model="numpy")
-def _advance_gear(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                  step_stop):
-    """:func:`advance` with the Gear predictor–corrector."""
-    return _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs,
-                            ist, step_stop, True)
-
-
-@njit(cache=True, error_model="numpy")
-def _advance_verlet(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                    step_stop):
-    """:func:`advance` with velocity Verlet."""
-    return _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs,
-                            ist, step_stop, False)
-
-
-@njit(cache=True, inline="always")
-def _advance_on_rows(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                     step_stop, gear):
-    """The body of both entry points: the grains' rows made, stepped, copied back."""
     x, phi, alive = grains[0], grains[1], grains[8]
-    rows = new_rows(x, phi, ist[L.S_N])
-    status = _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
-                  step_stop, rows, gear)
+    n = ist[L.S_N]
+    rows = new_rows(x, phi, n)
+    run = _steps_gear if iprm[L.I_INTEGRATOR] == L.GEAR4 else _steps_verlet
+    status = run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
+                 step_stop, rows)
     store_rows(rows, alive, x, phi, ist[L.S_N])
     return status
 
 
-@njit(cache=True, inline="always")
-def _run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop, rows,
-         gear):
-    """The steps of :func:`advance`, on the rows ``rows``, with Gear if ``gear`` (a constant of
-    each copy, so the other integrator's branches are pruned before typing)."""
-    x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
-    force, torque, normal_load = scratch
-    jam_f, jam_i, shake_log, samples, exit_time = logs
-    field_acc, field_stats = field_arrays
-    dt = prm[L.P_DT]
-    inv_dt = 1.0 / dt
-    half_dt2 = 0.5 * dt * dt
-    gravity = prm[L.P_GRAVITY]
-    lid = iprm[L.I_LID] == 1
-    monitor = iprm[L.I_JAM] == 1 and not lid
-    recirculate = iprm[L.I_RECIRCULATE] == 1 and not lid
-    fields = iprm[L.I_FIELDS] == 1 and not lid
-    skin2 = prm[L.P_SKIN] ** 2
-    half_outlet = prm[L.P_HALF_OUTLET]
-    region_depth = prm[L.P_REGION_DEPTH]
-    fall_speed = prm[L.P_FALL_SPEED]
-    arch_height = prm[L.P_ARCH_HEIGHT]
-    exit_y = prm[L.P_EXIT_Y]
-    side_x = prm[L.P_SIDE_X]
-    top_y = prm[L.P_TOP_Y]
-    fcell_inv = 1.0 / prm[L.P_FIELD_CELL]
-    fx_lo = prm[L.P_FIELD_X_LO]
-    fy_lo = prm[L.P_FIELD_Y_LO]
-    fnx = iprm[L.I_FIELD_NX]
-    fny = iprm[L.I_FIELD_NY]
+def _steps_with(gear: bool):
+    """The run loop of :func:`advance`, compiled for one integrator: Gear if ``gear``, a
+    constant of the closure, so Numba prunes the other integrator's branches before typing.
+    (A closure, not an inlined function with a constant argument: Numba's inline pass, re-run
+    over the caller after each inlining, took seconds of every cold compile.)"""
 
-    # The predictor of the next step is fused into the corrector loop of this one (one pass
-    # over the grains instead of two); ``predicted`` says the grains are already predicted. A
-    # chunk that reaches step_stop ends corrected, so chunking never changes a result; a run
-    # that ends (empty, jammed, stalled, unjammable) or fails mid-chunk is left predicted one
-    # step ahead, which nothing reads (results come from the logs, not the final positions).
-    work = new_work(grains, pairs, prm, ist)
-    kin = work[0]
-    force[:] = 0.0
-    torque[:] = 0.0
-    predicted = False
-    # Bounding box [lo, hi] of the grains' displacements since the last list build (m). Two
-    # displacements differ by at most its diagonal, so while the diagonal (the walls' own
-    # displacement counted in) is below the skin, no pair has closed by a full skin. The usual
-    # test, twice the largest displacement, rebuilds half as often again in a discharge: the
-    # bulk barely moves while the grains below the outlet fall fast (26 -> 17 rebuilds per
-    # 1000 steps of the benchmark).
-    lo_x = 0.0
-    hi_x = 0.0
-    lo_y = 0.0
-    hi_y = 0.0
-    while ist[L.S_STEP] < step_stop:
-        # Room in every log: one entry per step at most, asked for before the state changes.
-        # Fusing is allowed only with room for the next step as well.
-        free = 3
-        if not lid:
-            free = min(jam_f.shape[0] - ist[L.S_N_JAMS], shake_log.shape[0] - ist[L.S_N_SHAKES],
-                       samples.shape[0] - ist[L.S_N_SAMPLES])
-            if free < 1:
-                return L.ERR_LOG_OVERFLOW
-        t = (ist[L.S_STEP] + 1) * dt
-        # A step that may detect a jam is not fused: the run pauses after it (JAM_SEEN) with
-        # the grains corrected, where the arch is read (kernel.arches). Detection needs the
-        # monitor region empty for check_time before this step's count.
-        may_jam = (monitor and ist[L.S_PHASE] == L.FLOWING
-                   and t - fs[L.F_LAST_OCCUPIED] >= prm[L.P_CHECK_TIME])
-        fuse = free >= 2 and ist[L.S_STEP] + 1 < step_stop and not may_jam
-        wall_motion(prm, iprm, fs, ist, t)
+    @njit(cache=True, error_model="numpy")
+    def steps(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop,
+              rows):
+        """The steps of :func:`advance`, on the rows ``rows``."""
+        x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
+        force, torque, normal_load = scratch
+        jam_f, jam_i, shake_log, samples, exit_time = logs
+        field_acc, field_stats = field_arrays
+        dt = prm[L.P_DT]
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        gravity = prm[L.P_GRAVITY]
+        lid = iprm[L.I_LID] == 1
+        monitor = iprm[L.I_JAM] == 1 and not lid
+        recirculate = iprm[L.I_RECIRCULATE] == 1 and not lid
+        fields = iprm[L.I_FIELDS] == 1 and not lid
+        skin2 = prm[L.P_SKIN] ** 2
+        half_outlet = prm[L.P_HALF_OUTLET]
+        region_depth = prm[L.P_REGION_DEPTH]
+        fall_speed = prm[L.P_FALL_SPEED]
+        arch_height = prm[L.P_ARCH_HEIGHT]
+        exit_y = prm[L.P_EXIT_Y]
+        side_x = prm[L.P_SIDE_X]
+        top_y = prm[L.P_TOP_Y]
+        fcell_inv = 1.0 / prm[L.P_FIELD_CELL]
+        fx_lo = prm[L.P_FIELD_X_LO]
+        fy_lo = prm[L.P_FIELD_Y_LO]
+        fnx = iprm[L.I_FIELD_NX]
+        fny = iprm[L.I_FIELD_NY]
 
-        n = ist[L.S_N]
-        if not predicted:
-            if gear:
-                gear_predict(rows, n)
-            else:
-                verlet_predict(rows, n)
-            lo_x, hi_x, lo_y, hi_y = _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt)
+        # The predictor of the next step is fused into the corrector loop of this one (one pass
+        # over the grains instead of two); ``predicted`` says the grains are already predicted. A
+        # chunk that reaches step_stop ends corrected, so chunking never changes a result; a run
+        # that ends (empty, jammed, stalled, unjammable) or fails mid-chunk is left predicted one
+        # step ahead, which nothing reads (results come from the logs, not the final positions).
+        work = new_work(grains, pairs, prm, ist)
+        kin = work[0]
+        force[:] = 0.0
+        torque[:] = 0.0
         predicted = False
-        wall_dx = fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X]
-        wall_dy = fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y]
-        box_x = max(hi_x, wall_dx) - min(lo_x, wall_dx)
-        box_y = max(hi_y, wall_dy) - min(lo_y, wall_dy)
-        if ist[L.S_NEED_REBUILD] == 1 or box_x * box_x + box_y * box_y > skin2:
-            # The rebuild sorts the grains' own arrays; the rows are copied back and afresh.
-            store_rows(rows, alive, x, phi, n)
-            status = rebuild(grains, pairs, walls, prm, iprm, fs, ist)
-            if status != L.RUNNING:
-                return status
+        # Bounding box [lo, hi] of the grains' displacements since the last list build (m). Two
+        # displacements differ by at most its diagonal, so while the diagonal (the walls' own
+        # displacement counted in) is below the skin, no pair has closed by a full skin. The usual
+        # test, twice the largest displacement, rebuilds half as often again in a discharge: the
+        # bulk barely moves while the grains below the outlet fall fast (26 -> 17 rebuilds per
+        # 1000 steps of the benchmark).
+        lo_x = 0.0
+        hi_x = 0.0
+        lo_y = 0.0
+        hi_y = 0.0
+        while ist[L.S_STEP] < step_stop:
+            # Room in every log: one entry per step at most, asked for before the state changes.
+            # Fusing is allowed only with room for the next step as well.
+            free = 3
+            if not lid:
+                free = min(jam_f.shape[0] - ist[L.S_N_JAMS],
+                           shake_log.shape[0] - ist[L.S_N_SHAKES],
+                           samples.shape[0] - ist[L.S_N_SAMPLES])
+                if free < 1:
+                    return L.ERR_LOG_OVERFLOW
+            t = (ist[L.S_STEP] + 1) * dt
+            # A step that may detect a jam is not fused: the run pauses after it (JAM_SEEN) with
+            # the grains corrected, where the arch is read (kernel.arches). Detection needs the
+            # monitor region empty for check_time before this step's count.
+            may_jam = (monitor and ist[L.S_PHASE] == L.FLOWING
+                       and t - fs[L.F_LAST_OCCUPIED] >= prm[L.P_CHECK_TIME])
+            fuse = free >= 2 and ist[L.S_STEP] + 1 < step_stop and not may_jam
+            wall_motion(prm, iprm, fs, ist, t)
+
             n = ist[L.S_N]
-            load_rows(x, phi, rows, n)
-            refresh_work(grains, pairs, prm, ist, work)
+            if not predicted:
+                if gear:
+                    gear_predict(rows, n)
+                else:
+                    verlet_predict(rows, n)
+                lo_x, hi_x, lo_y, hi_y = _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt)
+            predicted = False
+            wall_dx = fs[L.F_DISP_X] - fs[L.F_DISP_BUILD_X]
+            wall_dy = fs[L.F_DISP_Y] - fs[L.F_DISP_BUILD_Y]
+            box_x = max(hi_x, wall_dx) - min(lo_x, wall_dx)
+            box_y = max(hi_y, wall_dy) - min(lo_y, wall_dy)
+            if ist[L.S_NEED_REBUILD] == 1 or box_x * box_x + box_y * box_y > skin2:
+                # The rebuild sorts the grains' own arrays; the rows are copied back and afresh.
+                store_rows(rows, alive, x, phi, n)
+                status = rebuild(grains, pairs, walls, prm, iprm, fs, ist)
+                if status != L.RUNNING:
+                    return status
+                n = ist[L.S_N]
+                load_rows(x, phi, rows, n)
+                refresh_work(grains, pairs, prm, ist, work)
 
-        status = add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
-        if status != L.RUNNING:
-            return status
-
-        disp_x = fs[L.F_DISP_X]
-        disp_y = fs[L.F_DISP_Y]
-        wall_vy = fs[L.F_WVEL_Y]
-        survey_constants = (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth,
-                            fall_speed, arch_height, -math.inf if lid else exit_y, side_x, top_y)
-        step = (rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
-                survey_constants)
-        if gear:
-            tallies = _gear_fused(*step) if fuse else _gear_last(*step)
-        else:
-            tallies = _verlet_fused(*step) if fuse else _verlet_last(*step)
-        (faults, exits, first_exit, last_exit, n_alive, in_hopper, region_count, above_count,
-         key_lo_x, key_hi_x, key_lo_y, key_hi_y) = tallies
-        corrected = rows[2]
-        if faults > 0:
-            return _first_fault(alive, corrected, n, survey_constants)
-        if exits > 0:
-            if recirculate:
-                _recirculate(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
-                             walls, prm, fs, ist)
-            else:
-                _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
-                            disp_y, inv_dt, fs, ist)
-        if fuse:
-            lo_x, hi_x, lo_y, hi_y = _box_from_keys(key_lo_x, key_hi_x, key_lo_y, key_hi_y)
-            predicted = True
-        if fields:
-            _fields(grains, rows, normal_load, field_acc, n, (inv_dt, gravity, disp_x, disp_y,
-                    fcell_inv, fx_lo, fy_lo, fnx, fny))
-        ist[L.S_STEP] += 1
-        ist[L.S_N_ALIVE] = n_alive
-        ist[L.S_GRAIN_STEPS] += n_alive
-        if lid:
-            continue
-        if t >= fs[L.F_NEXT_SAMPLE] - 0.5 * dt:
-            # Recirculating, N stays put: the sample is the grains discharged so far instead.
-            samples[ist[L.S_N_SAMPLES]] = ist[L.S_N_EXITS] if recirculate else n_alive
-            ist[L.S_N_SAMPLES] += 1
-            fs[L.F_NEXT_SAMPLE] += prm[L.P_SAMPLE_INTERVAL]
-        if fields and t >= fs[L.F_NEXT_WINDOW] - 0.5 * dt:
-            close_field_window(field_acc, field_stats)
-            fs[L.F_NEXT_WINDOW] += prm[L.P_FIELD_WINDOW]
-        if n_alive == 0:
-            if ist[L.S_PHASE] == L.FLOWING:
-                censor_final_flow(fs, monitor, t)
-            fs[L.F_END_TIME] = t
-            return L.EMPTY
-        jams_before = ist[L.S_N_JAMS]
-        if monitor:
-            # A grain put back on the fill is no grain that stayed: the post-shake check
-            # counts the hopper's grains less those put back since opening.
-            status = jam_monitor(t, region_count, above_count,
-                                 in_hopper - (ist[L.S_N_EXITS] if recirculate else 0),
-                                 ist[L.S_N_EXITS] if recirculate else n_alive, prm, iprm, fs,
-                                 ist, jam_f, jam_i, shake_log)
+            status = add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist)
             if status != L.RUNNING:
-                fs[L.F_END_TIME] = t
                 return status
-        if 0 < iprm[L.I_TARGET_EXITS] <= ist[L.S_N_EXITS]:
-            if ist[L.S_PHASE] == L.FLOWING:
-                censor_final_flow(fs, monitor, t)
+
+            disp_x = fs[L.F_DISP_X]
+            disp_y = fs[L.F_DISP_Y]
+            wall_vy = fs[L.F_WVEL_Y]
+            survey_constants = (disp_x, disp_y, inv_dt, wall_vy, half_outlet, region_depth,
+                                fall_speed, arch_height, -math.inf if lid else exit_y, side_x,
+                                top_y)
+            step = (rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity,
+                    half_dt2, survey_constants)
+            if gear:
+                tallies = _gear_fused(*step) if fuse else _gear_last(*step)
             else:
-                fs[L.F_FINAL_FLOW] = 0.0
-            fs[L.F_END_TIME] = t
-            return L.EXIT_TARGET
-        if ist[L.S_N_JAMS] > jams_before:
-            return L.JAM_SEEN
-    return L.CHUNK_DONE
+                tallies = _verlet_fused(*step) if fuse else _verlet_last(*step)
+            (faults, exits, first_exit, last_exit, n_alive, in_hopper, region_count, above_count,
+             key_lo_x, key_hi_x, key_lo_y, key_hi_y) = tallies
+            corrected = rows[2]
+            if faults > 0:
+                return _first_fault(alive, corrected, n, survey_constants)
+            if exits > 0:
+                if recirculate:
+                    _recirculate(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
+                                 walls, prm, fs, ist)
+                else:
+                    _park_exits(grains, rows, exit_time, kin, first_exit, last_exit, t, exit_y,
+                                disp_y, inv_dt, fs, ist)
+            if fuse:
+                lo_x, hi_x, lo_y, hi_y = _box_from_keys(key_lo_x, key_hi_x, key_lo_y, key_hi_y)
+                predicted = True
+            if fields:
+                _fields(grains, rows, normal_load, field_acc, n, (inv_dt, gravity, disp_x, disp_y,
+                        fcell_inv, fx_lo, fy_lo, fnx, fny))
+            ist[L.S_STEP] += 1
+            ist[L.S_N_ALIVE] = n_alive
+            ist[L.S_GRAIN_STEPS] += n_alive
+            if lid:
+                continue
+            if t >= fs[L.F_NEXT_SAMPLE] - 0.5 * dt:
+                # Recirculating, N stays put: the sample is the grains discharged so far instead.
+                samples[ist[L.S_N_SAMPLES]] = ist[L.S_N_EXITS] if recirculate else n_alive
+                ist[L.S_N_SAMPLES] += 1
+                fs[L.F_NEXT_SAMPLE] += prm[L.P_SAMPLE_INTERVAL]
+            if fields and t >= fs[L.F_NEXT_WINDOW] - 0.5 * dt:
+                close_field_window(field_acc, field_stats)
+                fs[L.F_NEXT_WINDOW] += prm[L.P_FIELD_WINDOW]
+            if n_alive == 0:
+                if ist[L.S_PHASE] == L.FLOWING:
+                    censor_final_flow(fs, monitor, t)
+                fs[L.F_END_TIME] = t
+                return L.EMPTY
+            jams_before = ist[L.S_N_JAMS]
+            if monitor:
+                # A grain put back on the fill is no grain that stayed: the post-shake check
+                # counts the hopper's grains less those put back since opening.
+                status = jam_monitor(t, region_count, above_count,
+                                     in_hopper - (ist[L.S_N_EXITS] if recirculate else 0),
+                                     ist[L.S_N_EXITS] if recirculate else n_alive, prm, iprm, fs,
+                                     ist, jam_f, jam_i, shake_log)
+                if status != L.RUNNING:
+                    fs[L.F_END_TIME] = t
+                    return status
+            if 0 < iprm[L.I_TARGET_EXITS] <= ist[L.S_N_EXITS]:
+                if ist[L.S_PHASE] == L.FLOWING:
+                    censor_final_flow(fs, monitor, t)
+                else:
+                    fs[L.F_FINAL_FLOW] = 0.0
+                fs[L.F_END_TIME] = t
+                return L.EXIT_TARGET
+            if ist[L.S_N_JAMS] > jams_before:
+                return L.JAM_SEEN
+        return L.CHUNK_DONE
+
+    return steps
+
+
+_steps_gear = _steps_with(True)
+_steps_verlet = _steps_with(False)
