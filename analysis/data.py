@@ -372,7 +372,9 @@ def grid_axes(pts: xr.Dataset) -> tuple[list[Axis], dict]:
     -------
     (axes, fixed)
         ``axes``: the parameters taking more than one value, co-varying ones joined into one
-        :class:`Axis`, outlet width first, wall angle next, the others in the dataset's order.
+        :class:`Axis`, outlet width first, wall angle next, the others in the dataset's order,
+        and those of :data:`RUN_LENGTH_PARAMETERS` alone last (how long a realization ran is
+        never the abscissa while what it simulates varies).
         ``fixed``: parameter name → its single value (e.g. D of a grid at one outlet width).
     """
     names = grid_parameters_of_points(pts)
@@ -392,6 +394,7 @@ def grid_axes(pts: xr.Dataset) -> tuple[list[Axis], dict]:
                 break
         else:
             groups.append([p])
+    groups.sort(key=lambda g: g[0] in RUN_LENGTH_PARAMETERS)  # stable: the order otherwise
     axes = [Axis(g, list(zip(*(column[p] for p in g)))) for g in groups]
     return axes, fixed
 
