@@ -25,10 +25,13 @@ to the compiled kernels' source invalidates them by itself: the key includes its
 
 POST_OPENING = frozenset({
     "max_time", "jam_detection", "shaking", "shake_period", "shake_direction", "shake_profile",
-    "max_shakes", "sample_interval", "fields", "field_window", "field_cell_size", "restitution",
-    "wall_restitution", "recirculate", "target_jams", "target_grains", "jam_check_time"})
+    "max_shakes", "shake_stalls", "sample_interval", "fields", "field_window", "field_cell_size",
+    "restitution", "wall_restitution", "recirculate", "target_jams", "target_grains",
+    "jam_check_time"})
 """Scene parameters that only act after the outlet opens: they do not change a settled
-packing."""
+packing (each is tested: ``test_what_acts_after_the_opening_leaves_the_packing_alone``).
+Not ``shake_amplitude``: the cell grid's margin holds the shaken walls, so it changes the
+grid the packing settles on, and the packing's bits."""
 
 
 def packing_key(scene: Scene, seed: int) -> str:

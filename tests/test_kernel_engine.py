@@ -184,6 +184,40 @@ def test_repeat_is_bit_identical_and_seeds_differ(tmp_path):
     assert c.packing_settle_wall_time == c.settle_wall_time > 0
 
 
+# A value other than the default's for each parameter that acts only after the opening (the
+# restitutions above the settling's own 0.5, which is what settling uses).
+AFTER_OPENING = {"max_time": 3.0, "jam_detection": False, "shaking": False, "shake_period": 0.08,
+                 "shake_direction": "horizontal", "shake_profile": "sine", "max_shakes": 3,
+                 "shake_stalls": True, "sample_interval": 0.02, "fields": True,
+                 "field_window": 0.02, "field_cell_size": 0.02, "restitution": 0.8,
+                 "wall_restitution": 0.8, "recirculate": True, "target_jams": 2,
+                 "target_grains": 100, "jam_check_time": 0.1}
+
+
+def test_what_acts_after_the_opening_leaves_the_packing_alone():
+    """The packing cache reuses one settled packing for every scene that differs only in
+    kernel.packing.POST_OPENING: settled afresh, each of those scenes must give the same bits
+    (a parameter wrongly listed would hand out packings its scene would not have settled)."""
+    from kernel.packing import POST_OPENING, packing_key
+
+    assert set(AFTER_OPENING) == POST_OPENING  # a new entry needs its check here
+    base = Scene(**SMALL)
+
+    def settled(scene):
+        run = Realization(scene, 4, packing_cache=False)
+        run.settle()
+        return {k: run.state[k].copy() for k in ("x", "phi", "radius", "grain_id")}
+
+    reference = settled(base)
+    for name, value in AFTER_OPENING.items():
+        scene = base.replace(**{name: value})
+        assert packing_key(scene, 4) == packing_key(base, 4), name
+        for key, array in settled(scene).items():
+            np.testing.assert_array_equal(array, reference[key], err_msg=f"{name}: {key}")
+    # And one that does change the packing changes the key.
+    assert packing_key(base.replace(shake_amplitude=0.01), 4) != packing_key(base, 4)
+
+
 def test_checkpoint_continues_bit_identically(tmp_path):
     scene = Scene(**SMALL)
     straight = Realization(scene, 21, packing_cache=False)
