@@ -44,7 +44,6 @@ from . import layout as L
 from .forces import add_contact_forces, new_work, refresh_work, store_kinematics
 from .integrators import (gear_grain, gear_predict, load_rows, new_rows, store_rows, verlet_grain,
                           verlet_predict)
-from .jitcache import INNER
 from .monitor import (accumulate_fields, censor_final_flow, close_field_window,
                       count_monitor_regions, jam_monitor)
 from .neighbours import rebuild
@@ -79,7 +78,7 @@ def _order_key(value):
     return value ^ ((value >> 63) & 0x7FFFFFFFFFFFFFFF)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _box_from_keys(key_lo_x, key_hi_x, key_lo_y, key_hi_y):
     """The box (m) from the order keys of its bounds."""
     return (_bits_float(_order_key(key_lo_x)), _bits_float(_order_key(key_hi_x)),
@@ -120,7 +119,7 @@ def _store_row_kinematics(rows, inv_dt, kin, i):
     kin[L.K_OMEGA, i] = ang[0, i] * inv_dt
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _kinematics_and_box(rows, kin, x_build, alive, n, inv_dt):
     """Kinematics rows of the live grains, just predicted, and the box of their displacements
     since the list build (lo_x, hi_x, lo_y, hi_y)."""
@@ -218,7 +217,7 @@ def _correct_and_survey(rows, scratch, inv_mass, inv_inertia, alive, x_build, ki
             above_count, lo_x, hi_x, lo_y, hi_y)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _gear_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                 survey_constants):
     """:func:`_correct_and_survey` for Gear, predicting the next step."""
@@ -226,7 +225,7 @@ def _gear_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gr
                                gravity, half_dt2, survey_constants, True, True)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _gear_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                survey_constants):
     """:func:`_correct_and_survey` for Gear, without predicting."""
@@ -234,7 +233,7 @@ def _gear_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gra
                                gravity, half_dt2, survey_constants, True, False)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _verlet_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                   survey_constants):
     """:func:`_correct_and_survey` for velocity Verlet, predicting the next step."""
@@ -242,7 +241,7 @@ def _verlet_fused(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, 
                                gravity, half_dt2, survey_constants, False, True)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _verlet_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, gravity, half_dt2,
                  survey_constants):
     """:func:`_correct_and_survey` for velocity Verlet, without predicting."""
@@ -250,7 +249,7 @@ def _verlet_last(rows, scratch, inv_mass, inv_inertia, alive, x_build, kin, n, g
                                gravity, half_dt2, survey_constants, False, False)
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _first_fault(alive, corrected, n, survey_constants):
     """The error of the first live grain (in row order) whose corrected state is not finite
     (ERR_NONFINITE) or has left the box (ERR_ESCAPE); RUNNING if none."""
@@ -268,7 +267,7 @@ def _first_fault(alive, corrected, n, survey_constants):
     return L.RUNNING
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _park_exits(grains, rows, exit_time, kin, first, last, t, exit_y, disp_y, inv_dt, fs, ist):
     """Park the live grains among rows first..last that fell through the exit line (their
     derivatives, their rows and their kinematics), recording their exit time t (s)."""
@@ -300,7 +299,7 @@ def _next_uniform(ist):
     return ist[L.S_RNG] / 2147483647.0
 
 
-@njit(cache=True, **INNER)
+@njit(cache=True, **L.INNER)
 def _landing_height(x_c, r, i, rows, radius, alive, n, wall_base, r_w, disp_x, disp_y):
     """Where a grain of radius r dropped at hopper-frame x_c would first touch a grain (other
     than i) or a wall particle: (hopper-frame height of its centre then (m), the row of the
@@ -336,7 +335,7 @@ is not on the surface, and is drawn again. Without this, grains put back onto gr
 falling onto the fill stacked into a column that rose out of a narrow hopper."""
 
 
-@njit(cache=True, **INNER)
+@njit(cache=True, **L.INNER)
 def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, prm, fs, ist):
     """Put the live grains among rows first..last that fell through the exit line back on the
     fill (a call, not inlined: it runs only when grains leave a recirculating hopper, and the
@@ -386,7 +385,7 @@ def _recirculate(grains, rows, exit_time, kin, first, last, t, exit_y, walls, pr
             ist[L.S_NEED_REBUILD] = 1
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _fields(grains, rows, normal_load, field_acc, n, step_constants):
     """Add every live grain, in row order, to its field cell of the current window."""
     mass, alive = grains[3], grains[8]

@@ -16,7 +16,6 @@ from numba import njit
 from . import layout as L
 from .contacts import contact_force
 from .geometry import on_rim
-from .jitcache import INNER
 
 
 @njit(cache=True, inline="always")
@@ -49,7 +48,7 @@ def _spring(xi, k, history):
     return 0.0, 0.0
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def refresh_work(grains, pairs, prm, ist, work):
     """Fill the derived arrays the force loop reads (after a rebuild reordered the grains):
     every grain's kinematics, with its radius (m), the row (grain i) of every grain–grain and
@@ -70,7 +69,7 @@ def refresh_work(grains, pairs, prm, ist, work):
             wpair_i[k] = i
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def new_work(grains, pairs, prm, ist):
     """Allocate and fill the derived work arrays of one :func:`kernel.engine.advance` call:
     the kinematics, the row of each grain–grain and grain–wall entry, the touching list
@@ -121,7 +120,7 @@ def _touching_pairs(kin, touching, pair_i, pair_j, inv_distance, pair_mbar, n_to
     return worst, status
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"}, **INNER)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"}, **L.INNER)
 def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     """Add the contact forces and torques on every grain, from the kinematics in
     ``work``, to ``force`` and ``torque`` (zero on entry: the correcting loop zeroes them after

@@ -32,7 +32,6 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
-from .jitcache import INNER
 
 GEAR_C0 = 19.0 / 90.0
 GEAR_C1 = 3.0 / 4.0
@@ -50,7 +49,7 @@ def new_rows(x, phi, n):
     return rows
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def load_rows(x, phi, rows, n):
     """Copy the derivatives of grains 0..n−1 into ``rows``."""
     lin, ang = rows[0], rows[1]
@@ -84,7 +83,7 @@ def _taylor_axis(lin, d, i):
     lin[6 + d, i] = x3 + 4.0 * x4
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def gear_predict(rows, n):
     """Taylor-predict every grain one step ahead (Pascal's triangle on scaled derivatives)."""
     lin, ang = rows[0], rows[1]
@@ -158,7 +157,7 @@ def _verlet_predict_grain(lin, ang, i):
     ang[0, i] += 2.0 * ang[1, i] - ang[2, i]
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def verlet_predict(rows, n):
     """Half kick with the old acceleration and drift; then x1 is set provisionally to
     Δt·[v(t) + Δt(3a(t) − a(t − Δt))/2], the velocity the damping and friction forces see.

@@ -30,12 +30,6 @@ KERNEL_DIR = Path(__file__).resolve().parent
 JIT_DECORATORS = frozenset({"njit", "jit", "vectorize", "guvectorize", "cfunc"})
 _checked = False
 
-INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
-"""Options of a kernel only other kernels call: Numba then skips the Python and C entry points it
-would otherwise generate, optimize and cache for every compiled function (for arguments that
-are tuples of arrays, a good part of the function's compile time; BENCHMARKS.md, "Numba
-compile time"). Calling such a kernel from Python fails."""
-
 
 def _decorator_name(node: ast.expr) -> str | None:
     if isinstance(node, ast.Call):

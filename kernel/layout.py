@@ -160,3 +160,9 @@ C_VX = 2      # scaled velocity Δt·v, m
 C_VY = 3
 C_SPIN = 4    # Δt·ω
 N_CORRECTED = 5
+
+INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+"""Numba options of a kernel only other kernels call: Numba then skips the Python and C entry
+points it would otherwise generate, optimize and cache for every compiled function (for
+arguments that are tuples of arrays, a good part of the function's compile time;
+BENCHMARKS.md, "Numba compile time"). Calling such a kernel from Python fails."""

@@ -12,7 +12,6 @@ import math
 from numba import njit
 
 from . import layout as L
-from .jitcache import INNER
 
 
 @njit(cache=True, inline="always")
@@ -63,7 +62,7 @@ def censor_final_flow(fs, monitor, t):
     fs[L.F_FINAL_FLOW] = max(end, fs[L.F_FLOW_START]) - fs[L.F_FLOW_START]
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def close_field_window(field_acc, field_stats):
     """Fold one window's cell averages into the running mean and variance sums."""
     for c in range(field_acc.shape[0]):

@@ -13,7 +13,6 @@ import numpy as np
 from numba import njit
 
 from . import layout as L
-from .jitcache import INNER
 
 
 @njit(cache=True, error_model="numpy")
@@ -38,7 +37,7 @@ def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
         fill[cell[w]] += 1
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _permute_rows(rows, perm, n):
     """Rows 0..n−1 of ``rows`` (a contiguous [rows, values] array: callers pass every grain
     array as one, so that two types, not four, are compiled) become its rows perm[0..n−1]:
@@ -52,7 +51,7 @@ def _permute_rows(rows, perm, n):
             rows[r, c] = old[source, c]
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _find(start, partner, row, target):
     for k in range(start[row], start[row + 1]):
         if partner[k] == target:
@@ -68,7 +67,7 @@ def _cell_of(x, y, x_lo, y_lo, inv_cell, ncx, ncy):
     return cx, cy
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _sort_by_cell(x, alive, n_old, x_lo, y_lo, inv_cell, ncx, ncy):
     """Counting sort of the live grains by cell. Returns ``cell_start`` [n_cells + 1] (CSR of
     the sorted grains), ``perm`` (old row of each new row), ``new_of_old`` (new row of each old
@@ -96,7 +95,7 @@ def _sort_by_cell(x, alive, n_old, x_lo, y_lo, inv_cell, ncx, ncy):
     return cell_start, perm, new_of_old, cell_start[n_cells]
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _reorder_grains(grains, perm, n, n_old):
     """Move the live grains to their sorted rows 0..n−1 and mark the rest as gone."""
     x, phi, radius, mass, inv_mass, inv_inertia, grain_id, x_build, alive = grains
@@ -108,7 +107,7 @@ def _reorder_grains(grains, perm, n, n_old):
     alive[n:n_old] = 0
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _list_grain_pairs(x, radius, n, cell_start, pair_start, pair_j, skin, x_lo, y_lo, inv_cell,
                       ncx, ncy):
     """Grain–grain pairs within r_i + r_j + skin, j > i, into the CSR list. Returns the number
@@ -144,7 +143,7 @@ def _list_grain_pairs(x, radius, n, cell_start, pair_start, pair_j, skin, x_lo, 
     return n_pairs
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _list_wall_pairs(x, radius, n, walls, wpair_start, wpair_j, skin, r_w, disp_x, disp_y,
                      x_lo, y_lo, inv_wcell, wncx, wncy):
     """Grain–wall pairs within r_i + r_w + skin, into the CSR list, searched in the hopper frame
@@ -182,7 +181,7 @@ def _list_wall_pairs(x, radius, n, walls, wpair_start, wpair_j, skin, r_w, disp_
     return n_wpairs
 
 
-@njit(cache=True, error_model="numpy", **INNER)
+@njit(cache=True, error_model="numpy", **L.INNER)
 def _carry_springs(old_start, old_partner, old_xi, new_of_old, n_old, start, partner, xi,
                    n_entries, between_grains):
     """Carry the tangential springs of the old list over to the new one by identity (the one
