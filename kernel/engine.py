@@ -7,10 +7,11 @@ integrators in :mod:`kernel.integrators`.
 
 Two kernels serve every scene, one per integrator (a scene compiles only its own: each copy
 of the vectorized corrector costs seconds of LLVM), made by one closure whose only captured
-value is that boolean (Numba caches such a closure, keyed by the value); friction, springs,
-jam monitor, recirculation, shaking and fields are integer flags in ``iprm`` (STYLE.md: flags
-load from the cache in milliseconds where closures over arrays or jitted-function arguments
-recompiled in every process). Work a scene does not need is skipped and its arrays are
+value is that boolean. STYLE.md measured closures recompiling in every process; this one
+loads from Numba's on-disk cache, keyed by the boolean's value (measured with Numba 0.68.1,
+and tested: ``test_the_run_loop_loads_from_the_numba_cache_in_a_fresh_process``). Friction,
+springs, jam monitor, recirculation, shaking and fields are integer flags in ``iprm``, which
+load from the cache in milliseconds. Work a scene does not need is skipped and its arrays are
 allocated with length 0.
 
 The kernel never raises: it returns a status code (``kernel.layout``), and the Python side turns
@@ -409,8 +410,7 @@ def advance(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, is
     scene compiles only its own integrator's loops (each vectorized corrector costs seconds of
     LLVM; BENCHMARKS.md, "Numba compile time")."""
     x, phi, alive = grains[0], grains[1], grains[8]
-    n = ist[L.S_N]
-    rows = new_rows(x, phi, n)
+    rows = new_rows(x, phi, ist[L.S_N])
     run = _steps_gear if iprm[L.I_INTEGRATOR] == L.GEAR4 else _steps_verlet
     status = run(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist,
                  step_stop, rows)

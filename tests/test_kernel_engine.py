@@ -184,6 +184,23 @@ def test_repeat_is_bit_identical_and_seeds_differ(tmp_path):
     assert c.packing_settle_wall_time == c.settle_wall_time > 0
 
 
+def test_the_run_loop_loads_from_the_numba_cache_in_a_fresh_process():
+    """STYLE.md measured kernels built as closures recompiling in every process. The run loop
+    is a closure over one boolean, which Numba caches keyed by its value: a fresh process must
+    load it from the on-disk cache, not compile it again (seconds on every worker's start)."""
+    import subprocess
+    import sys
+
+    Realization(Scene(**SMALL), 1, packing_cache=False).advance(0.001)  # cached by now
+    probe = ("from kernel import Realization, Scene, engine;"
+             f"Realization(Scene(**{SMALL!r}), 1, packing_cache=False).advance(0.001);"
+             "s = engine._steps_gear.stats;"
+             "print(sum(s.cache_hits.values()), sum(s.cache_misses.values()))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert (int(out[0]), int(out[1])) == (1, 0), out
+
+
 # A value other than the default's for each parameter that acts only after the opening (the
 # restitutions above the settling's own 0.5, which is what settling uses).
 AFTER_OPENING = {"max_time": 3.0, "jam_detection": False, "shaking": False, "shake_period": 0.08,
