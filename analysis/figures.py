@@ -81,6 +81,12 @@ class PointLayout:
             values = self.x.values
             for members in self.series:
                 members.sort(key=lambda i: values.index(self.x.keys[i]))
+        # Which series have a point at each category: a series alone at its tick stays on it.
+        self._sharing: dict[int, list[int]] = {}
+        if self.categorical and self.x is not None:
+            for c, members in enumerate(self.series):
+                for i in members:
+                    self._sharing.setdefault(self.x.values.index(self.x.keys[i]), []).append(c)
         self.along_width = (not self.categorical and self.x.parameters == ("outlet_width",))
 
     def positions(self, members, c: int = 0) -> np.ndarray:
@@ -88,14 +94,15 @@ class PointLayout:
         if self.x is None:
             return np.zeros(len(members)) + self._offset(c)
         if self.categorical:
-            values = self.x.values
-            return np.array([values.index(self.x.keys[i]) for i in members], float) \
-                + self._offset(c)
+            ticks = [self.x.values.index(self.x.keys[i]) for i in members]
+            return np.array([t + self._offset(c, self._sharing[t]) for t in ticks], float)
         return _dodge(np.array([self.x.coordinate(i) for i in members]), c, len(self.series))
 
-    def _offset(self, c):
-        n = len(self.series)
-        return 0.0 if n == 1 else (c - (n - 1) / 2) * min(0.6 / n, 0.15)
+    def _offset(self, c, sharing=None):
+        """Series c's shift from its tick among the series ``sharing`` it (all by default)."""
+        sharing = range(len(self.series)) if sharing is None else sharing
+        n = len(sharing)
+        return 0.0 if n == 1 else (list(sharing).index(c) - (n - 1) / 2) * min(0.6 / n, 0.15)
 
     def decorate(self, ax) -> None:
         """x label and, for categories, one tick per value with room around them."""
@@ -346,7 +353,9 @@ def jam_rate(rate: xr.Dataset, max_panels: int = 12) -> Figure:
     n = max(len(with_jams), 1)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols))
-    fig = Figure(figsize=(3.3 * cols, 2.8 * rows + 0.6), layout="constrained")
+    # At least as wide as the title needs at one panel; the title wrapped to what it gets.
+    width = max(3.3 * cols, 6.0)
+    fig = Figure(figsize=(width, 2.8 * rows + 0.8), layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False)
     axis, units = rate.attrs["axis"], rate.attrs["axis_units"]
     xlabel = "elapsed time since opening (s)" if axis == "time" else "grains remaining N"
@@ -379,9 +388,12 @@ def jam_rate(rate: xr.Dataset, max_panels: int = 12) -> Figure:
     if with_jams:
         axes.flat[0].legend(fontsize=7)
     fixed_note = data.fixed_text(fixed)
-    fig.suptitle("Jam rate against " + ("elapsed time" if axis == "time" else "grains remaining")
-                 + f" (bars: exact {_level(rate)})" + (f"; {fixed_note}" if fixed_note else ""),
-                 fontsize=10)
+    title = ("Jam rate against " + ("elapsed time" if axis == "time" else "grains remaining")
+             + f" (bars: exact {_level(rate)})")
+    if fixed_note:  # on the title's line when it fits, else on a line of its own
+        one_line = f"{title}; {fixed_note}"
+        title = one_line if len(one_line) <= width * 12 else f"{title}\n{fixed_note}"
+    fig.suptitle(title, fontsize=10)
     return fig
 
 

@@ -256,6 +256,37 @@ def test_two_wall_models_give_categories_and_one_table_per_axis(tmp_path):
     assert "D = 3 cm" in ax.get_title()                        # the fixed values are named
 
 
+def test_a_series_alone_at_its_category_sits_on_the_tick_and_shared_ones_are_dodged():
+    from analysis import figures, survival
+
+    # Each wall model runs for its own time: the run length makes the series, one per model.
+    ds = synthetic.make_campaign(
+        outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=3, seed=4,
+        joint_axes={"wall_particle_spacing": [1.0, 0.5], "wall_friction": [0.8, 0.2],
+                    "max_time": [30.0, 60.0]})
+    layout = figures.PointLayout(survival.fit(ds, n_resamples=19))
+    assert layout.categorical and len(layout.series) == 2
+    assert [list(layout.positions(m, c)) for c, m in enumerate(layout.series)] == [[0.0], [1.0]]
+    # Two series at both categories: each tick holds both, one either side of it.
+    ds = _two_wall_models(n_realizations=3, seed=4, extra_axes={"max_time": [30.0, 60.0]})
+    layout = figures.PointLayout(survival.fit(ds, n_resamples=19))
+    assert layout.categorical and len(layout.series) == 2
+    shown = [layout.positions(m, c) for c, m in enumerate(layout.series)]
+    assert np.allclose(shown[0], [-0.075, 0.925]) and np.allclose(shown[1], [0.075, 1.075])
+
+
+def test_a_single_jam_rate_panel_is_as_wide_as_its_title():
+    from analysis import figures, jamrate
+
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=4,
+                                 seed=3)
+    fig = figures.jam_rate(jamrate.fit(ds, axis="grains"))
+    fig.canvas.draw()
+    title = fig._suptitle.get_window_extent()
+    assert title.x0 >= 0 and title.x1 <= fig.bbox.x1     # nothing cut at the edges
+    assert fig.get_figwidth() >= 6.0
+
+
 def test_per_realization_table_lists_every_finished_realization():
     ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04), wall_angles=(60.0,),
                                  n_realizations=3, n_pending=1, seed=4)
