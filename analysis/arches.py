@@ -116,7 +116,11 @@ def distributions(ds: xr.Dataset) -> Figure:
         ax_span.errorbar(widths, span[axis][0], yerr=span[axis][1], fmt=style, capsize=3,
                          label=f"{label} span")
     if widths:
-        ax_span.plot(widths, widths, ":", color="0.5", label="D")
+        # The line span = D; at a single outlet a short dash marks it (a line of one point is
+        # not drawn).
+        reach = (np.array([min(widths) - 0.5, max(widths) + 0.5]) if len(widths) == 1
+                 else np.array([min(widths), max(widths)]))
+        ax_span.plot(reach, reach, ":", color="0.5", label="span = D")
     ax_span.set_xlabel("outlet width D (cm)")
     ax_span.set_ylabel("arch vector span (cm)")
     ax_span.set_title("Arch vector, first to last grain (± s.e.)", fontsize=10)

@@ -13,12 +13,24 @@ import numpy as np
 import xarray as xr
 from matplotlib import colormaps
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullFormatter
+from matplotlib.ticker import FuncFormatter, NullFormatter
 
 from . import data, fields as fields_mod, jamprob
 from .flux import beverloo, finite_mean
 
 _CMAP = colormaps["viridis"]
+
+
+def _plain_125(value, _=None) -> str:
+    """A log axis's tick as a plain number ("0.3", not "3×10⁻¹"), only at 1, 2, 3 and 5 times
+    a power of ten: within a decade those fit side by side, every minor tick does not."""
+    if value <= 0:
+        return ""
+    mantissa = value / 10 ** np.floor(np.log10(value) + 1e-9)
+    return f"{value:g}" if np.isclose(mantissa, [1, 2, 3, 5], rtol=1e-6).any() else ""
+
+
+_PLAIN = FuncFormatter(_plain_125)
 
 
 def save(fig: Figure, directory: Path, name: str) -> list[Path]:
@@ -540,8 +552,13 @@ def grains_remaining(ds: xr.Dataset, max_lines: int = 8) -> Figure:
                 for key, line in drawn.items()]
     labelled = [(line, text) for line, text in labelled if text]
     if labelled:
-        fig.legend([line for line, _ in labelled], [text for _, text in labelled],
-                   loc="outside lower center", ncols=min(len(labelled), 4), fontsize=8)
+        # As many columns as fit the figure's width (about 13 characters an inch at this
+        # size): a legend wider than the panels would widen the saved image around them.
+        longest = max(len(text) for _, text in labelled) + 6
+        fit = max(1, int(fig.get_figwidth() * 13 / longest))
+        fig.legend([line for line, _ in labelled],
+                   [wrap_label(text, int(fig.get_figwidth() * 13) - 6) for _, text in labelled],
+                   loc="outside lower center", ncols=min(len(labelled), 4, fit), fontsize=8)
     fixed_note = data.fixed_text(fixed)
     fig.suptitle(f"Discharge curves, up to {max_lines} realizations per point (flat steps: "
                  "jams and shakes)"
@@ -587,6 +604,9 @@ def convergence(hist: xr.Dataset, target: float) -> Figure:
             low, high = ax.get_xlim()
             if high >= 10 * low:
                 ax.xaxis.set_minor_formatter(NullFormatter())
+            else:  # plain numbers are short enough to sit side by side ("0.3", not "3×10⁻¹")
+                ax.xaxis.set_major_formatter(_PLAIN)
+                ax.xaxis.set_minor_formatter(_PLAIN)
         else:
             ax.text(0.5, 0.5, "not yet defined", ha="center", transform=ax.transAxes)
         ax.set_title(titles.get(name, name), fontsize=10)

@@ -287,6 +287,28 @@ def test_a_single_jam_rate_panel_is_as_wide_as_its_title():
     assert fig.get_figwidth() >= 6.0
 
 
+def test_log_axes_within_a_decade_label_one_two_three_five_as_plain_numbers():
+    from analysis import figures
+
+    labels = [figures._plain_125(v) for v in (0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 0.9, 1.0, 3e-5)]
+    assert labels == ["0.1", "0.2", "0.3", "", "0.5", "", "", "1", "3e-05"]
+
+
+def test_a_long_legend_wraps_to_the_width_of_a_single_panel():
+    from analysis import figures
+
+    # One outlet (one panel) and two long series labels: the legend must not be wider than
+    # the figure, or the saved image is widened around a narrow panel.
+    ds = synthetic.make_campaign(
+        outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=2, seed=1,
+        joint_axes={"wall_particle_spacing": [1.0, 0.5], "wall_friction": [0.8, 0.2],
+                    "max_time": [30.0, 60.0]})
+    fig = figures.grains_remaining(ds)
+    fig.canvas.draw()
+    legend = fig.legends[0].get_window_extent()
+    assert legend.x0 >= 0 and legend.x1 <= fig.bbox.x1
+
+
 def test_per_realization_table_lists_every_finished_realization():
     ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04), wall_angles=(60.0,),
                                  n_realizations=3, n_pending=1, seed=4)

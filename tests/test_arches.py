@@ -185,6 +185,13 @@ def test_a_campaign_keeps_the_arches_and_shows_a_jam_without_re_running(tmp_path
 
     rows = list(csv.DictReader((report / "tables" / "arches.csv").open()))
     assert len(rows) == 1 and rows[0]["n_jams"] == rows[0]["n_arches"] == str(n_jams)
+    # One outlet: the span = D reference is still a visible line, not a single point.
+    from analysis.arches import distributions
+
+    with xr.open_dataset(output / "campaign.nc") as ds:
+        span_axis = distributions(ds).axes[2]
+    reference = [line for line in span_axis.get_lines() if line.get_label() == "span = D"]
+    assert len(reference) == 1 and np.ptp(reference[0].get_xdata()) > 0
     assert float(rows[0]["arch_size"]) == pytest.approx(size.mean())
     # Bad input names the option.
     assert main(["show", str(output), "--jam", str(n_jams)]) == 2
