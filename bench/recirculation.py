@@ -98,6 +98,8 @@ def _points(ds) -> list[dict]:
             "jams_per_grain": jams / grains if grains else math.nan,
             "mass_flux": float(fl["mass_flux"].values[i]),
             "mass_flux_se": float(fl["mass_flux_se"].values[i]),
+            "mass_flux_values": [float(v) for v in ds["mass_flux"].values[tasks]
+                                 if np.isfinite(v)],
             "core_seconds": core_s, "simulated_seconds": flowing,
             "core_seconds_per_jam": core_s / jams if jams else math.inf,
             "core_seconds_per_grain": core_s / grains if grains else math.nan,
@@ -135,10 +137,13 @@ def pool(points: list[dict]) -> list[dict]:
         row = dict(members[0])
         for name in SUMMED:
             row[name] = sum(m[name] for m in members)
-        weights = np.array([m["realizations"] for m in members], float) / row["realizations"]
-        row["mass_flux"] = float(np.dot(weights, [m["mass_flux"] for m in members]))
-        row["mass_flux_se"] = float(np.sqrt(np.dot(weights ** 2,
-                                                   [m["mass_flux_se"] ** 2 for m in members])))
+        # The flux over every realization of the pool (a member of one realization has no
+        # standard error of its own, and would leave the pool without one).
+        values = np.concatenate([m["mass_flux_values"] for m in members])
+        row["mass_flux_values"] = list(values)
+        row["mass_flux"] = float(values.mean()) if values.size else math.nan
+        row["mass_flux_se"] = (float(values.std(ddof=1) / math.sqrt(values.size))
+                               if values.size >= 2 else math.nan)
         jams, grains, core, steps = (row["n_jams"], row["grains_discharged"],
                                      row["core_seconds"], row["grain_steps"])
         if row["bands"] is not None and all(m["bands"]["edges"] == row["bands"]["edges"]
@@ -210,7 +215,7 @@ def _print(rows: list[dict]) -> None:
         line += (f"{j['ratio']:6.2f} ({j['low']:.2f}-{j['high']:.2f})".rjust(22)
                  + f" {j['pvalue']:6.3f} {1000 * r['mass_flux']:8.2f} "
                  + (f"{f['ratio']:6.3f} ({f['low']:.3f}-{f['high']:.3f})" if math.isfinite(
-                     f["low"]) else f"{f['ratio']:6.3f} (one real.)").rjust(18)
+                     f["low"]) else f"{f['ratio']:6.3f} (no s.e.)").rjust(18)
                  + f" {r['exponential_p']:6.2f} {r['trend_p']:7.3f}"
                  + f" {r['core_seconds_per_jam']:10.0f} {r['grain_steps_per_jam'] / 1e9:10.3f}"
                  + f" {row['steps_per_jam_ratio']:6.2f}x"

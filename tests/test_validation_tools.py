@@ -3,6 +3,7 @@ study's kernel edits."""
 
 import math
 
+import numpy as np
 import pytest
 
 import bench.fidelity as fidelity
@@ -276,6 +277,12 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
     assert pooled["n_jams"] == int(discharges["n_jams"].values[at(discharges)].sum()
                                    + more["n_jams"].values[at_27].sum())
     assert math.isnan(pooled["exponential_p"])  # the survival tests are not pooled
+    # The pooled flux is over every realization of the pool, with its standard error.
+    fluxes = np.concatenate([discharges["mass_flux"].values[at(discharges)],
+                             more["mass_flux"].values[at_27]])
+    fluxes = fluxes[np.isfinite(fluxes)]
+    assert pooled["mass_flux"] == pytest.approx(fluxes.mean())
+    assert pooled["mass_flux_se"] == pytest.approx(fluxes.std(ddof=1) / np.sqrt(fluxes.size))
     # A campaign with no point of the kind its side wants is refused.
     with pytest.raises(SystemExit):
         main([str(tmp_path / "r"), "--against", str(tmp_path / "r")])
