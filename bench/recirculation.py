@@ -3,7 +3,7 @@ discharged, mass flux, and core-seconds per observed jam, point by point, from f
 campaigns.
 
     python -m bench.recirculation runs/recirculation-check runs/recirculation-fill \\
-        --against runs/fidelity [runs/discharge-wide ...] [--pool] [--json]
+        --against runs/fidelity [runs/discharge-wide ...] [--pool] [--split S] [--json]
 
 Every recirculating point (``recirculate = true``) of the campaigns is compared with the
 discharges' point at the same outlet width and wall angle (a campaign may hold both kinds:
@@ -23,7 +23,10 @@ discharge points at one width are refused, not one of them silently taken:
   core-second buys does not enter) over the jams they saw, against the discharge's, and the
   core-seconds (wall time of one rank each) as measured, load and all; and the grain-steps
   per grain discharged, which prices a jam where the discharges saw too few to count (the
-  cost per jam is the cost per grain over the jam probability per grain).
+  cost per jam is the cost per grain over the jam probability per grain);
+- with ``--split S``: a recirculating point's jams per grain before and after S seconds since
+  its opening, the later rate against the earlier and each against the discharges (exact
+  rate-ratio tests): whether the outlet forgets the settled packing it started from.
 """
 
 from __future__ import annotations
@@ -66,8 +69,10 @@ def fill_bands(ds, tasks: np.ndarray, n_grains: int) -> dict:
     return {"edges": edges, "jams": jams, "grains": grains}
 
 
-def _points(ds) -> list[dict]:
-    """Per grid point: scene, jams, grains, flux (mean, s.e.), cost, survival tests."""
+def _points(ds, split: float | None = None) -> list[dict]:
+    """Per grid point: scene, jams, grains, flux (mean, s.e.), cost, survival tests; with
+    ``split`` (s) a recirculating point's jams and grains before and after that time since
+    the opening (:func:`split_counts`)."""
     from analysis import data, flux, jamrate, survival
 
     pts = data.points(ds)
@@ -111,8 +116,30 @@ def _points(ds) -> list[dict]:
             "trend_p": float(rate["pvalue_trend"].values[i]),
             "bands": None if recirculating else fill_bands(
                 ds, tasks, int(np.median(ds["n_grains"].values[tasks]))),
+            "split": split_counts(ds, tasks, split) if recirculating and split else None,
         })
     return out
+
+
+def split_counts(ds, tasks: np.ndarray, split: float) -> dict:
+    """Jams and grains discharged before and after ``split`` seconds since the opening, over
+    the realizations ``tasks`` of a recirculating point. A recirculating hopper's flux is
+    steady, so a realization's grains before the split are its grains discharged times the
+    share of its run before it (its shaking, a few hundredths of a second a jam, counted as
+    flow)."""
+    from analysis import data
+
+    jams, grains = [0, 0], [0.0, 0.0]
+    for k in tasks:
+        end = float(ds["end_time"].values[k])
+        times = ds["jam_time"].values[data.jams_of_tasks(ds, np.array([k]))]
+        before = int((times < split).sum())
+        jams[0] += before
+        jams[1] += times.size - before
+        share = min(split, end) / end if end > 0 else 0.0
+        grains[0] += share * float(ds["grains_exited"].values[k])
+        grains[1] += (1 - share) * float(ds["grains_exited"].values[k])
+    return {"seconds": split, "jams": jams, "grains": grains}
 
 
 SUMMED = ("realizations", "n_jams", "grains_discharged", "core_seconds", "simulated_seconds",
@@ -146,6 +173,10 @@ def pool(points: list[dict]) -> list[dict]:
                                if values.size >= 2 else math.nan)
         jams, grains, core, steps = (row["n_jams"], row["grains_discharged"],
                                      row["core_seconds"], row["grain_steps"])
+        if row.get("split") is not None and all(m.get("split") for m in members):
+            row["split"] = {"seconds": row["split"]["seconds"],
+                            "jams": list(np.sum([m["split"]["jams"] for m in members], 0)),
+                            "grains": list(np.sum([m["split"]["grains"] for m in members], 0))}
         if row["bands"] is not None and all(m["bands"]["edges"] == row["bands"]["edges"]
                                             for m in members):
             row["bands"] = {"edges": row["bands"]["edges"],
@@ -195,6 +226,17 @@ def compare(recirculating: list[dict], discharges: list[dict]) -> list[dict]:
             # (what the comparison tests where both jam) the two ratios are one.
             row["steps_per_grain_ratio"] = (d["grain_steps_per_grain"]
                                             / r["grain_steps_per_grain"])
+        sp = r.get("split")
+        if sp is not None:
+            (j0, j1), (g0, g1) = sp["jams"], sp["grains"]
+            tests = {"late_over_early": rate_ratio(j1, g1, j0, g0)}
+            if match:
+                tests["early_over_discharges"] = rate_ratio(j0, g0, d["n_jams"],
+                                                            d["grains_discharged"])
+                tests["late_over_discharges"] = rate_ratio(j1, g1, d["n_jams"],
+                                                           d["grains_discharged"])
+            row["split"] = {name: dict(zip(("ratio", "low", "high", "pvalue"), v))
+                            for name, v in tests.items()}
         rows.append(row)
     return rows
 
@@ -221,6 +263,15 @@ def _print(rows: list[dict]) -> None:
                  + f" {row['steps_per_jam_ratio']:6.2f}x"
                  + f" {row['steps_per_grain_ratio']:8.2f}x")
         print(line)
+        sp, tests = r.get("split"), row.get("split")
+        if sp is not None:
+            (j0, j1), (g0, g1) = sp["jams"], sp["grains"]
+            text = ", ".join(f"{name.replace('_', ' ')} {t['ratio']:.2f} ({t['low']:.2f}-"
+                             f"{t['high']:.2f}), p = {t['pvalue']:.3f}"
+                             for name, t in tests.items())
+            print(f"      before {sp['seconds']:g} s: {j0} jams in {g0:,.0f} grains "
+                  f"({1000 * j0 / g0 if g0 else math.nan:.3f} per 1,000); after: {j1} in "
+                  f"{g1:,.0f} ({1000 * j1 / g1 if g1 else math.nan:.3f}); {text}")
     seen = {}
     for row in rows:
         d = row["discharge"]
@@ -253,11 +304,17 @@ def main(argv=None) -> int:
                    help="pool the points of one kind at one outlet width, wall angle and fill "
                         "across campaigns (without it, two discharge points at one width are "
                         "refused)")
+    p.add_argument("--split", type=float, default=None, metavar="SECONDS",
+                   help="also count each recirculating point's jams and grains before and "
+                        "after this time since the opening, and test the two rates against "
+                        "each other and against the discharges")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = p.parse_args(argv)
+    if args.split is not None and not (math.isfinite(args.split) and args.split > 0):
+        p.error(f"--split: {args.split:g} is not a time after the opening; give seconds > 0")
     try:
         against = [(path, _points(_open(path))) for path in args.against]
-        given = [(path, _points(_open(path))) for path in args.campaigns]
+        given = [(path, _points(_open(path), args.split)) for path in args.campaigns]
     except (OSError, ValueError, KeyError) as exc:
         p.error(str(exc))
     for path, pts in against:

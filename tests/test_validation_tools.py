@@ -286,6 +286,24 @@ def test_recirculation_comparison_matches_points_and_computes_the_ratios(tmp_pat
     # A campaign with no point of the kind its side wants is refused.
     with pytest.raises(SystemExit):
         main([str(tmp_path / "r"), "--against", str(tmp_path / "r")])
+    # --split: every jam and every grain on one side of the time, each side's rate tested.
+    split = float(np.nanmedian(recirc["jam_time"].values))
+    assert main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), "--split", str(split),
+                 "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)[0]
+    r, counts = row["recirculating"], row["recirculating"]["split"]
+    mine = np.isin(recirc["jam_task"].values, np.flatnonzero(at(recirc)))
+    assert counts["jams"] == [int((recirc["jam_time"].values[mine] < split).sum()),
+                              int((recirc["jam_time"].values[mine] >= split).sum())]
+    assert sum(counts["grains"]) == pytest.approx(r["grains_discharged"])
+    late = row["split"]["late_over_early"]
+    assert late["ratio"] == pytest.approx((counts["jams"][1] / counts["grains"][1])
+                                          / (counts["jams"][0] / counts["grains"][0]))
+    assert set(row["split"]) == {"late_over_early", "early_over_discharges",
+                                 "late_over_discharges"}
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "r"), "--against", str(tmp_path / "d"), "--split", "0"])
+    assert "--split" in capsys.readouterr().err
 
 
 def test_settle_study_reports_each_packing_and_refused_steps(capsys):
