@@ -424,7 +424,7 @@ def _steps_with(gear: bool):
     (A closure, not an inlined function with a constant argument: Numba's inline pass, re-run
     over the caller after each inlining, took seconds of every cold compile.)"""
 
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy", **L.ENTRY)
     def steps(grains, pairs, walls, scratch, logs, field_arrays, prm, iprm, fs, ist, step_stop,
               rows):
         """The steps of :func:`advance`, on the rows ``rows``."""

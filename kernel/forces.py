@@ -237,7 +237,7 @@ def add_contact_forces(grains, pairs, walls, scratch, work, prm, iprm, fs, ist):
     return status
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def compute_forces(grains, pairs, walls, scratch, prm, iprm, fs, ist):
     """Contact forces and torques on every grain at the current state, through the current
     lists, into ``scratch`` (for validation and tests; :func:`kernel.engine.advance` keeps its

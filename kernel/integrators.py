@@ -39,7 +39,7 @@ GEAR_C3 = 1.0 / 2.0
 GEAR_C4 = 1.0 / 12.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def new_rows(x, phi, n):
     """Struct-of-arrays copies ``(lin [10, cap], ang [4, cap], corrected [5, cap])`` of the
     derivatives of grains 0..n−1 (``corrected`` is filled by the run loop's correcting loop)."""
@@ -61,7 +61,7 @@ def load_rows(x, phi, rows, n):
             ang[k, i] = phi[i, k + 1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def store_rows(rows, alive, x, phi, n):
     """Copy the derivatives of the live grains among 0..n−1 back from ``rows``."""
     lin, ang = rows[0], rows[1]

@@ -166,3 +166,7 @@ INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 points it would otherwise generate, optimize and cache for every compiled function (for
 arguments that are tuples of arrays, a good part of the function's compile time;
 BENCHMARKS.md, "Numba compile time"). Calling such a kernel from Python fails."""
+
+ENTRY = {"no_cfunc_wrapper": True}
+"""Numba options of a kernel Python calls: its Python entry point, but not the C one (a C
+callback or a first-class function value, which nothing here uses)."""

@@ -52,7 +52,7 @@ def accumulate_fields(field_acc, qx, qy, vx, vy, load_over_weight, fx_lo, fy_lo,
         field_acc[c, 4] += load_over_weight
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def censor_final_flow(fs, monitor, t):
     """Record the censored final flowing interval of a run that ends (empties or hits its time
     limit) while flowing: the flow is known to have lasted until a grain last fell through the
@@ -77,7 +77,7 @@ def close_field_window(field_acc, field_stats):
             field_acc[c, q] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def jam_monitor(t, region_count, above_count, in_hopper, grains_logged, prm, iprm, fs, ist,
                 jam_f, jam_i, shake_log):
     """The jam monitor's state machine (MODEL.md, "Jams and shakes"). Returns a status.

@@ -15,7 +15,7 @@ from numba import njit
 from . import layout as L
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def bin_walls(wall_base, prm, iprm, wall_cell_start, wall_order):
     """Sort the wall particles (hopper frame, [n_wall, 2], m) into the wall cell grid."""
     ncx = iprm[L.I_WNCX]
@@ -213,7 +213,7 @@ def _carry_springs(old_start, old_partner, old_xi, new_of_old, n_old, start, par
                 xi[kk, 1] = sign * old_xi[k, 1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def rebuild(grains, pairs, walls, prm, iprm, fs, ist):
     """Compact, sort and re-list. Returns a status (RUNNING, or ERR_PAIR_OVERFLOW).
 

@@ -13,7 +13,7 @@ from numba import njit
 from . import layout as L
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **L.ENTRY)
 def wall_motion(prm, iprm, fs, ist, t):
     """Set the walls' shake displacement (m) and velocity (m/s) at time t."""
     if ist[L.S_PHASE] == L.SHAKING and iprm[L.I_LID] == 0:
