@@ -526,10 +526,16 @@ def grains_remaining(ds: xr.Dataset, max_lines: int = 8) -> Figure:
     for ax in grid.flat[len(panel_keys):]:
         ax.set_visible(False)
     t = ds["sample_time"].values if "sample_time" in ds else np.zeros(0)
+    # A recirculating hopper puts every grain back: its N(t) is a flat line at its fill.
+    recirculating = {i for i in range(n)
+                     if data.scene_of_point(ds, pts, i).get("recirculate", False)}
     drawn: dict[tuple, object] = {}
     for ax, panel in zip(grid.flat, panel_keys):
-        members = [i for i in range(n)
-                   if width_axis is None or width_axis.keys[i] == panel]
+        members = [i for i in range(n) if i not in recirculating
+                   and (width_axis is None or width_axis.keys[i] == panel)]
+        if not members:
+            ax.text(0.5, 0.5, "recirculating hoppers only:\nN(t) stays at the fill",
+                    ha="center", va="center", transform=ax.transAxes, fontsize=8)
         for i in members:
             s_index = series_keys.index(series_of[i])
             colour, style = colours[s_index], _LINE_STYLES[s_index % len(_LINE_STYLES)]
@@ -560,9 +566,13 @@ def grains_remaining(ds: xr.Dataset, max_lines: int = 8) -> Figure:
                    [wrap_label(text, int(fig.get_figwidth() * 13) - 6) for _, text in labelled],
                    loc="outside lower center", ncols=min(len(labelled), 4, fit), fontsize=8)
     fixed_note = data.fixed_text(fixed)
+    notes = ([fixed_note] if fixed_note else []) + (
+        ["recirculating hoppers (N held at their fill) not drawn"]
+        if recirculating and len(recirculating) < n else [])
     fig.suptitle(f"Discharge curves, up to {max_lines} realizations per point (flat steps: "
                  "jams and shakes)"
-                 + (("\n" if cols == 1 else "; ") + fixed_note if fixed_note else ""),
+                 + (("\n" if cols == 1 or len(notes) > 1 else "; ") + "; ".join(notes)
+                    if notes else ""),
                  fontsize=10)
     return fig
 

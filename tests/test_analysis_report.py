@@ -309,6 +309,25 @@ def test_a_long_legend_wraps_to_the_width_of_a_single_panel():
     assert legend.x0 >= 0 and legend.x1 <= fig.bbox.x1
 
 
+def test_discharge_curves_leave_out_recirculating_hoppers_and_say_so():
+    from analysis import figures
+
+    ds = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=2,
+                                 seed=1, joint_axes={"recirculate": [False, True],
+                                                     "max_time": [30.0, 60.0]})
+    fig = figures.grains_remaining(ds)
+    assert "recirculating hoppers (N held at their fill) not drawn" in fig._suptitle.get_text()
+    assert len(fig.axes[0].get_lines()) == 2                  # the discharge's two realizations
+    # Only recirculating hoppers: the panel says why it is empty.
+    scene = json.loads(ds.attrs["scene_defaults"])
+    only = synthetic.make_campaign(outlet_widths=(0.03,), wall_angles=(60.0,), n_realizations=2,
+                                   seed=1)
+    only.attrs["scene_defaults"] = json.dumps({**scene, "recirculate": True})
+    fig = figures.grains_remaining(only)
+    assert not fig.axes[0].get_lines()
+    assert "recirculating hoppers only" in fig.axes[0].texts[0].get_text()
+
+
 def test_per_realization_table_lists_every_finished_realization():
     ds = synthetic.make_campaign(outlet_widths=(0.03, 0.04), wall_angles=(60.0,),
                                  n_realizations=3, n_pending=1, seed=4)
