@@ -177,6 +177,13 @@ def scene_of_point(ds: xr.Dataset, pts: xr.Dataset, point_index: int) -> dict:
     return scene
 
 
+def recirculating(ds: xr.Dataset, pts: xr.Dataset) -> np.ndarray:
+    """On ``pts.point``: whether each grid point is a recirculating hopper (docs/model.md,
+    "Recirculating hopper"), whose N stays at its fill, rather than a discharge."""
+    return np.array([bool(scene_of_point(ds, pts, i).get("recirculate", False))
+                     for i in range(pts.sizes["point"])], bool)
+
+
 RUN_LENGTH_PARAMETERS = ("max_time", "target_jams", "target_grains")
 """Scene parameters that say how long a realization runs, not what it simulates. In a
 recirculating hopper the jams per grain, the flux and the survival times of points that

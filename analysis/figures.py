@@ -527,8 +527,7 @@ def grains_remaining(ds: xr.Dataset, max_lines: int = 8) -> Figure:
         ax.set_visible(False)
     t = ds["sample_time"].values if "sample_time" in ds else np.zeros(0)
     # A recirculating hopper puts every grain back: its N(t) is a flat line at its fill.
-    recirculating = {i for i in range(n)
-                     if data.scene_of_point(ds, pts, i).get("recirculate", False)}
+    recirculating = set(np.flatnonzero(data.recirculating(ds, pts)))
     drawn: dict[tuple, object] = {}
     for ax, panel in zip(grid.flat, panel_keys):
         members = [i for i in range(n) if i not in recirculating

@@ -192,10 +192,11 @@ def runs_from_campaign(path: str | Path) -> dict[float, list[dict]]:
     finished = data.finished_mask(ds).values
     pts = data.points(ds)
     discharge = np.zeros(ds.sizes["task"], bool)
-    for i, point in enumerate(pts["point"].values):
-        scene = data.scene_of_point(ds, pts, i)
-        if not scene.get("recirculate", False) and int(scene.get("n_grains", 8750)) == 8750:
-            discharge[ds["point"].values.astype(int) == int(point)] = True
+    for i, (point, recirculating) in enumerate(zip(pts["point"].values,
+                                                   data.recirculating(ds, pts))):
+        if not recirculating and int(data.scene_of_point(ds, pts, i).get("n_grains", 8750)) \
+                == 8750:
+            discharge[data.tasks_of_point(ds, point, finished_only=False)] = True
     status = data.status_names(ds["status"])
     out: dict[float, list[dict]] = {}
     for k in np.flatnonzero(finished & discharge & np.isclose(angle, 45.0)):

@@ -9,9 +9,9 @@ Every recirculating point (``recirculate = true``) of the campaigns is compared 
 discharges' point at the same outlet width and wall angle (a campaign may hold both kinds:
 its recirculating points are taken from the campaigns, its discharges from ``--against``).
 With ``--pool`` the points of one kind at one outlet width, wall angle and fill, from several
-campaigns, are pooled into one (jams, grains and costs summed, the flux a realization-weighted
-mean; the survival tests, which need the intervals themselves, are left out); without it two
-discharge points at one width are refused, not one of them silently taken:
+campaigns, are pooled into one (jams, grains and costs summed, the flux the mean over all
+their realizations; the survival tests, which need the intervals themselves, are left out);
+without it two discharge points at one width are refused, not one of them silently taken:
 
 - jams per grain discharged, the exact conditional rate-ratio interval and test
   (:func:`analysis.glm.rate_ratio`; exposures in grains discharged);
@@ -79,13 +79,14 @@ def _points(ds, split: float | None = None) -> list[dict]:
     fl = flux.per_point(ds)
     surv = survival.fit(ds, n_resamples=499, seed=1)
     rate = jamrate.fit(ds, axis="time")
+    kinds = data.recirculating(ds, pts)
     out = []
     for i, point in enumerate(pts["point"].values):
         tasks = data.tasks_of_point(ds, point)
         if not tasks.size:
             continue
         scene = data.scene_of_point(ds, pts, i)
-        recirculating = bool(scene.get("recirculate", False))
+        recirculating = bool(kinds[i])
         jams = int(ds["n_jams"].values[tasks].sum())
         grains = float(ds["grains_exited"].values[tasks].sum())
         core_s = float(np.nansum(ds["wall_time"].values[tasks])
@@ -149,8 +150,8 @@ SUMMED = ("realizations", "n_jams", "grains_discharged", "core_seconds", "simula
 def pool(points: list[dict]) -> list[dict]:
     """The points of one kind at one (outlet width, wall angle, fill), from several campaigns,
     pooled into one each: counts and costs summed, the mass flux the mean over all their
-    realizations (each point's mean weighted by its realizations, its standard error
-    combined likewise). Survival tests need the intervals themselves and are left out (NaN)."""
+    realizations with its standard error over them. Survival tests need the intervals
+    themselves and are left out (NaN)."""
     groups: dict[tuple, list[dict]] = {}
     for pt in points:
         key = (round(pt["outlet_width"], 6), round(pt["wall_angle"], 6), pt["n_grains"],
